@@ -156,6 +156,7 @@ class Candidate:
     votes: int = 0
     fresh: int = 0  # detections with reliability weight >= FRESH_WEIGHT ...
     fresh_inliers: int = 0  # ... and how many of them are inliers
+    cov_fix: FloatArray | None = None  # (4, 4) the covariance a fix publishes (see refine)
 
     @property
     def fresh_fraction(self) -> float:
@@ -557,6 +558,7 @@ def refine(
     assoc, qual = associate(x)
     a_s = np.zeros((f, f))
     a_tot = np.eye(f)
+    a_cov = np.zeros((f, f))
     null_dims = f
     chi2_red = 1.0
     for _ in range(cfg.refine_iterations if iterations is None else iterations):
@@ -573,11 +575,13 @@ def refine(
         nx, ny = rows[:, 0], rows[:, 1]
         r = nx * (vx + x[0]) + ny * (vy + x[1]) - rows[:, 2]
         jac = np.stack([nx, ny, ny * vx - nx * vy, nx * vx + ny * vy], axis=1)[:, :f]
+        in_cov = np.ones(r.size, dtype=bool)
         if cfg.extent_constraints:
-            r_e, j_e, s_e = _extent_residuals(x, vx, vy, rows, inl.size, sig, cfg)
+            r_e, j_e, s_e, two_sided = _extent_residuals(x, vx, vy, rows, inl.size, sig, cfg)
             if r_e.size:
                 r, jac, sig = np.concatenate([r, r_e]), np.vstack([jac, j_e]), np.concatenate(
                     [sig, s_e])
+                in_cov = np.concatenate([in_cov, two_sided])
         z = np.abs(r) / sig
         w = np.where(z <= cfg.huber_k, 1.0, cfg.huber_k / np.maximum(z, 1e-12)) / sig**2
         chi2_red = float(np.sum(w * r * r)) / max(1, r.size - f)
@@ -585,8 +589,15 @@ def refine(
         jw = jac.T * (w / kappa)
         a_sc = (jw @ jac) / outer  # lever-scaled A
         g_sc = (jw @ r) / dsc
+        # the information the covariance keeps: a one-sided extent bound (a detection whose
+        # end reaches its wall's end) holds the estimate, but only on one side; counted as a
+        # measurement it would claim a certainty it does not give (a short detection in a
+        # long niche can slide until its end stops it). Only a detection bounded at both
+        # ends (spanning its wall) informs the covariance along it.
+        a_cov = (jw[:, in_cov] @ jac[in_cov]) / outer
         if scale_info:
             a_sc[3, 3] += scale_info / outer[3, 3]
+            a_cov[3, 3] += scale_info / outer[3, 3]
             g_sc[3] += scale_info * x[3] / dsc[3]
         # eigen-split into constrained / unconstrained directions
         lam, vec = np.linalg.eigh(a_sc)
@@ -626,23 +637,34 @@ def refine(
         return None
     cov = np.zeros((4, 4))
     cov_b = np.zeros((4, 4))
+    cov_f = np.zeros((4, 4))
     inv_d = np.diag(1.0 / dsc)
     cov[:f, :f] = inv_d @ np.linalg.inv(a_tot) @ inv_d
     lam, vec = np.linalg.eigh(a_s)
     lam_b = np.where(lam >= 1.0 / cfg.null_sigma_m**2, lam, 1.0 / UNCONSTRAINED_VAR)
     cov_b[:f, :f] = inv_d @ ((vec / lam_b) @ vec.T) @ inv_d
+    # the published covariance: the same split on the information it keeps
+    lam, vec = np.linalg.eigh(a_cov)
+    strong = lam >= 1.0 / cfg.null_sigma_m**2
+    a_post = (vec[:, strong] * lam[strong]) @ vec[:, strong].T
+    if not strong.all():
+        pn = vec[:, ~strong] @ vec[:, ~strong].T
+        if prior_sc is not None:
+            a_post += pn @ prior_sc @ pn
+        a_post += pn / UNCONSTRAINED_VAR
+    cov_f[:f, :f] = inv_d @ np.linalg.inv(a_post) @ inv_d
     if not cfg.similarity:
-        cov[3, 3] = cov_b[3, 3] = 1e-12
+        cov[3, 3] = cov_b[3, 3] = cov_f[3, 3] = 1e-12
     fresh = dets.weight >= FRESH_WEIGHT
     return Candidate(x, cov, cov_b, int(inl_mask.sum()), float((qual * dets.weight).sum()),
                      assoc, float(dets.weight[inl_mask].sum()), null_dims, float(chi2_red),
-                     votes, int(fresh.sum()), int((fresh & inl_mask).sum()))
+                     votes, int(fresh.sum()), int((fresh & inl_mask).sum()), cov_f)
 
 
 def _extent_residuals(
     x: FloatArray, vx: FloatArray, vy: FloatArray, pk: FloatArray, n: int, sig: FloatArray,
     cfg: MatchConfig,
-) -> tuple[FloatArray, FloatArray, FloatArray]:
+) -> tuple[FloatArray, FloatArray, FloatArray, BoolArray]:
     """One-sided extent residuals: a detection lies within its wall's chain. With
     t_i = u . T(p_i) - (u . a + chain_lo) the endpoints' positions along the chain of
     length L_c, the residuals are min(0, min t_i) and max(0, max t_i - L_c), kept where an
@@ -650,7 +672,8 @@ def _extent_residuals(
     dt/dc = u, dt/dyaw = u . (J v) = u_y v_x - u_x v_y, dt/dls = u . v.
     Sigma: hypot(extent_noise, the detection's sigma).
     `vx, vy, pk, sig` hold the n first endpoints, then the n second endpoints (`pk`: their
-    model rows, `WallModel.pack`)."""
+    model rows, `WallModel.pack`). The fourth result marks the rows of detections bounded
+    at both ends (they span their chain)."""
     f = cfg.dof
     ux, uy, s0, lc = pk[:, 3], pk[:, 4], pk[:, 5], pk[:, 6]
     t = ux * (vx + x[0]) + uy * (vy + x[1]) - s0
@@ -664,9 +687,11 @@ def _extent_residuals(
     act_lo, act_hi = e_lo < cfg.extent_noise_m, e_hi > -cfg.extent_noise_m
     rows = np.concatenate([lo_i[act_lo], hi_i[act_hi]])
     r = np.concatenate([np.minimum(e_lo[act_lo], 0.0), np.maximum(e_hi[act_hi], 0.0)])
+    both = act_lo & act_hi
+    two_sided = np.concatenate([both[act_lo], both[act_hi]])
     ux, uy, vxx, vyy = ux[rows], uy[rows], vx[rows], vy[rows]
     jac = np.stack([ux, uy, uy * vxx - ux * vyy, ux * vxx + uy * vyy], axis=1)[:, :f]
-    return r, jac, np.hypot(cfg.extent_noise_m, sig[rows])
+    return r, jac, np.hypot(cfg.extent_noise_m, sig[rows]), two_sided
 
 
 # --------------------------------------------------------------------------- one match

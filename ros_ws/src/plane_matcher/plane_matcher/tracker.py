@@ -99,7 +99,7 @@ class Decision:
     state: str  # the tracker state after the update
     transform: Sim2 | None = None  # the accepted map <- odom transform
     x: FloatArray | None = None  # accepted anchored parameters at `anchor`
-    cov: FloatArray | None = None  # their covariance (4, 4)
+    cov: FloatArray | None = None  # their covariance (4, 4), as published (Candidate.cov_fix)
     anchor: FloatArray | None = None
     inliers: int = 0
     n_planes: int = 0
@@ -236,8 +236,9 @@ class Tracker:
     def _decision(self, status: str, res: MatchResult, dets: Detections, dt: float,
                   c: Candidate | None = None, anchor: FloatArray | None = None) -> Decision:
         if status == "accepted" and c is not None and anchor is not None:
+            cov = c.cov if c.cov_fix is None else c.cov_fix
             return Decision(status, res.mode, self.state, c.transform(anchor), c.x.copy(),
-                            c.cov.copy(), anchor.copy(), c.inliers, dets.m, res.n_hypotheses,
+                            cov.copy(), anchor.copy(), c.inliers, dets.m, res.n_hypotheses,
                             dt)
         best = res.best
         return Decision(status, res.mode, self.state, inliers=best.inliers if best else 0,

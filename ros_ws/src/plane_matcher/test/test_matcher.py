@@ -152,3 +152,30 @@ def test_a_detection_beyond_its_wall_end_pulls_the_transform_back() -> None:
     c = refine(x0, Detections(obs, 0.05), model, MatchConfig(), dev, np.array([[0], [1]]))
     assert c is not None and c.null_dims == 0
     assert c.x[0] == pytest.approx(8.0, abs=0.02)
+
+
+def test_a_one_sided_extent_bound_holds_the_estimate_but_not_the_covariance() -> None:
+    """A corridor (two long walls) with a 1 m niche: the only hold along the corridor is
+    the niche's back wall. A 0.6 m detection of it, stopped at the niche's end, bounds the
+    position along on one side only: the covariance must not claim it. The same niche
+    seen whole (both ends at its bounds) does pin it. (The tracker's own covariance keeps
+    the estimate's information: its search windows and gates are tuned on it.)"""
+    walls = np.array([[-30, 0, 30, 0], [-30, 3, 10, 3], [11, 3, 30, 3], [10, 3, 10, 3.2],
+                      [10, 3.2, 11, 3.2], [11, 3.2, 11, 3]], dtype=float)
+    model = WallModel(walls)
+    dev = np.array([10.0, 1.5])
+    long_walls = np.array([[5, 0, 15, 0], [5, 3, 9.5, 3]], dtype=float)
+    k_back = int(np.nonzero(np.all(np.isclose(model.segs, [10, 3.2, 11, 3.2]), axis=1))[0][0])
+    k_lo = int(np.nonzero(np.all(np.isclose(model.segs, [-30, 3, 10, 3]), axis=1))[0][0])
+    cand = np.array([[0], [k_lo], [k_back]])
+    cfg = MatchConfig()
+    part = np.vstack([long_walls, [[10.0, 3.2, 10.6, 3.2]]])  # the niche's first 0.6 m
+    c = refine(np.array([10.0, 1.5, 0.0, 0.0]), Detections(part, 0.05), model, cfg, dev, cand)
+    assert c is not None and c.x[0] == pytest.approx(10.0, abs=0.02)
+    assert c.cov_fix is not None
+    assert math.sqrt(c.cov_fix[0, 0]) > 10.0  # along: not constrained (no prior)
+    assert math.sqrt(c.cov_fix[1, 1]) < 0.05  # across: the walls
+    assert math.sqrt(c.cov[0, 0]) < 0.2  # the tracker's own: the estimate's information
+    whole = np.vstack([long_walls, [[10.0, 3.2, 11.0, 3.2]]])
+    c = refine(np.array([10.0, 1.5, 0.0, 0.0]), Detections(whole, 0.05), model, cfg, dev, cand)
+    assert c is not None and c.cov_fix is not None and math.sqrt(c.cov_fix[0, 0]) < 0.2
