@@ -105,6 +105,30 @@ pdr_fusion:
     # Seconds of magnetometer data to start the heading and the learnt references from (s).
     # Default: 2.0. Range: 0.1 .. 60.0. [ADVANCED]
     mag_reference_s: 2.0
+    # Window of the running medians of field magnitude and dip over gyro-consistent samples,
+    # the learnt references (s): long enough that disturbances are a minority in it.
+    # Default: 60.0. Range: 1.0 .. 3600.0. [ADVANCED]
+    mag_reference_window_s: 60.0
+    # Start the heading from all magnetometer samples, their spread in its variance, when
+    # none agreed with the gyro and the references for this long (s). Default: 10.0. Range:
+    # 0.1 .. 600.0. [ADVANCED]
+    mag_start_timeout_s: 10.0
+    # Prior sigma per axis of the residual hard-iron offset left by the phone's own
+    # calibration, estimated with the gyro (uT); 0: not estimated. Default: 5.0. Range: 0.0
+    # .. 1000.0. [ADVANCED]
+    hard_iron_sigma0_ut: 5.0
+    # Random walk of the hard-iron offset (uT/sqrt(s)). Default: 0.01. Range: 0.0 .. 10.0.
+    # [ADVANCED]
+    hard_iron_rw_ut_per_sqrt_s: 0.01
+    # Time between the two magnetometer samples of a hard-iron pair (s). Default: 1.0.
+    # Range: 0.05 .. 10.0. [ADVANCED]
+    hard_iron_window_s: 1.0
+    # Sigma per axis of one sample of a hard-iron pair: sensor noise plus the field's change
+    # over the metre walked (uT). Default: 2.0. Range: 0.01 .. 100.0. [ADVANCED]
+    hard_iron_pair_sigma_ut: 2.0
+    # Innovation gate of a hard-iron pair (chi-square, 3 dof). Default: 11.34. Range: 0.1 ..
+    # 1000000.0. [ADVANCED]
+    hard_iron_gate_chi2: 11.34
     # Magnetic declination of the site (deg, east positive): prior of the map <- pdr_odom
     # rotation (map y = true north). Default: 0.0. Range: -180.0 .. 180.0.
     magnetic_declination_deg: 0.0

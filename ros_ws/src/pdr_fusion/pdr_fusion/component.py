@@ -110,6 +110,23 @@ PARAMS: tuple[ParamSpec, ...] = (
        "mag_norm_ut > 0", -90.0, 90.0),
     _p("mag_reference_s", 2.0, "seconds of magnetometer data to start the heading and the "
        "learnt references from (s)", 0.1, 60.0),
+    _p("mag_reference_window_s", 60.0, "window of the running medians of field magnitude "
+       "and dip over gyro-consistent samples, the learnt references (s): long enough that "
+       "disturbances are a minority in it", 1.0, 3600.0),
+    _p("mag_start_timeout_s", 10.0, "start the heading from all magnetometer samples, "
+       "their spread in its variance, when none agreed with the gyro and the references "
+       "for this long (s)", 0.1, 600.0),
+    _p("hard_iron_sigma0_ut", 5.0, "prior sigma per axis of the residual hard-iron offset "
+       "left by the phone's own calibration, estimated with the gyro (uT); 0: not "
+       "estimated", 0.0, 1000.0),
+    _p("hard_iron_rw_ut_per_sqrt_s", 0.01, "random walk of the hard-iron offset "
+       "(uT/sqrt(s))", 0.0, 10.0),
+    _p("hard_iron_window_s", 1.0, "time between the two magnetometer samples of a "
+       "hard-iron pair (s)", 0.05, 10.0),
+    _p("hard_iron_pair_sigma_ut", 2.0, "sigma per axis of one sample of a hard-iron pair: "
+       "sensor noise plus the field's change over the metre walked (uT)", 0.01, 100.0),
+    _p("hard_iron_gate_chi2", 11.34, "innovation gate of a hard-iron pair (chi-square, 3 "
+       "dof)", 0.1, 1e6),
     _p("magnetic_declination_deg", 0.0, "magnetic declination of the site (deg, east "
        "positive): prior of the map <- pdr_odom rotation (map y = true north)", -180.0, 180.0),
     # ---- fusion: motion models
@@ -229,6 +246,13 @@ def build_configs(cfg: Mapping[str, Any]) -> tuple[PdrConfig, FusionConfig]:
             mag_norm_ut=cfg["mag_norm_ut"],
             mag_dip_deg=cfg["mag_dip_deg"],
             mag_reference_s=cfg["mag_reference_s"],
+            mag_reference_window_s=cfg["mag_reference_window_s"],
+            mag_start_timeout_s=cfg["mag_start_timeout_s"],
+            hard_iron_sigma0_ut=cfg["hard_iron_sigma0_ut"],
+            hard_iron_rw_ut_rt_s=cfg["hard_iron_rw_ut_per_sqrt_s"],
+            hard_iron_window_s=cfg["hard_iron_window_s"],
+            hard_iron_pair_sigma_ut=cfg["hard_iron_pair_sigma_ut"],
+            hard_iron_gate_chi2=cfg["hard_iron_gate_chi2"],
         ),
         step_length_sigma_m=cfg["step_length_sigma_m"],
         step_heading_sigma_rad=rad(cfg["step_heading_sigma_deg"]),
@@ -654,6 +678,8 @@ class PdrFusionComponent(Component):
             "steps": self.steps_total, "distance_m": self.pdr.distance_m,
             "mag_accepted": h.counts["accepted"], "mag_downweighted": h.counts["downweighted"],
             "mag_rejected": h.counts["rejected"], "gyro_bias_deg_s": math.degrees(h.bias),
+            "hard_iron_ut": " ".join(f"{float(v):.2f}" for v in h.hard_iron),
+            "mag_heading_restarts": h.counts["restarts"],
         }
         if not h.initialized:
             return adapters.OK, f"{self.name}: pdr", "heading not started", values

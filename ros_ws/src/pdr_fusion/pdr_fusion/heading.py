@@ -12,41 +12,59 @@ the angular rate w, the exact rate of that azimuth is
 about the tilted axis itself that does not move its projection). It is integrated per IMU
 sample with the bias estimate removed: psi <- psi + (dpsi/dt - b) dt.
 
-Magnetometer heading (tilt compensated): with the field m in the body frame, north_b =
-normalise(m - (m.u) u) and east_b = north_b x u; psi_mag = atan2(a.north_b, a.east_b).
+Magnetometer heading (tilt compensated): with the field f = m - h in the body frame (m as
+the phone reports it, h the estimated residual hard-iron offset, `magcal.py`), north_b =
+normalise(f - (f.u) u) and east_b = north_b x u; psi_mag = atan2(a.north_b, a.east_b).
 
-Error-state Kalman filter (filterpy `KalmanFilter`, dim_x = 2): dx = [d_psi, d_b], the
-errors of the integrated heading and of the bias b (rad/s) of the rate about the vertical.
-Between updates (interval T):
+Error-state Kalman filter (filterpy `KalmanFilter`, dim_x = 5): dx = [d_psi, d_b, d_h],
+the errors of the integrated heading, of the bias b (rad/s) of the rate about the
+vertical, and of the hard-iron offset h (uT, 3 body axes). Between updates (interval T):
 
-    F = [[1, -T], [0, 1]]                                                          (2)
-    Q = [[q_g T + q_b T^3 / 3, -q_b T^2 / 2], [-q_b T^2 / 2, q_b T]]                (3)
+    F = I + [[0, -T, 0], [0, 0, 0], [0, 0, 0]]                                     (2)
+    Q = blockdiag([[q_g T + q_b T^3 / 3, -q_b T^2 / 2], [-q_b T^2 / 2, q_b T]], q_h T I3)   (3)
 
-with q_g = gyro_noise^2 (angle random walk, plus tilt and scale errors) and
-q_b = gyro_bias_rw^2. A magnetometer update measures z = wrap(psi_mag - psi) = d_psi + v,
-H = [1, 0], R = mag_sigma^2 (times a down-weighting factor); the update is filterpy's Joseph
-form, and the estimated errors are injected into psi and b and reset to zero.
+with q_g = gyro_noise^2 (angle random walk, plus tilt and scale errors), q_b =
+gyro_bias_rw^2 and q_h = hard_iron_rw^2. Measurements (filterpy's Joseph-form update; the
+estimated errors are injected into psi, b, h and reset to zero):
+  * magnetometer heading, at most every `mag_update_period_s`: z = wrap(psi_mag - psi) =
+    d_psi + J d_h + v, H = [1, 0, J] with J = d psi_mag / d f = east_b' / |f_h|,
+    R = mag_sigma^2 (times a down-weighting factor). Through J a heading-dependent error
+    that the gyro does not confirm is put on h, and a later correction of h moves psi;
+  * hard-iron pair, every `hard_iron_window_s` (magcal.py, equation (1)): z = m2 - Q m1 -
+    (I - Q) h = (I - Q) d_h + v, H = [0, 0, I - Q], R = 2 hard_iron_pair_sigma^2 I,
+    skipped if z' S^-1 z > `hard_iron_gate_chi2` (a field gradient: the phone walked
+    past iron).
 
 Disturbance detection, per magnetometer sample (score s = the largest of the ratios):
-  * field magnitude |m| off its reference by more than `mag_norm_tolerance_ut`;
-  * inclination (dip) asin(-m.u / |m|) off its reference by more than
+  * field magnitude |f| off its reference by more than `mag_norm_tolerance_ut`;
+  * inclination (dip) asin(-f.u / |f|) off its reference by more than
     `mag_dip_tolerance_deg`;
   * disagreement with the gyro: over the last `mag_window_s`, the change of psi_mag minus
     the change of the bias-corrected gyro heading, more than `mag_gyro_tolerance_deg`
     (a field whose direction changes while the phone does not turn is not the Earth's);
   * s <= 1: full weight; 1 < s <= 2: R times s^4 (down-weighted); s > 2: skipped;
     after that, the innovation gate d^2 = z^2 / S <= `mag_gate_chi2` (else skipped).
+References of magnitude and dip: the medians over the last `mag_reference_window_s` of
+gyro-consistent samples (one every 0.2 s; ready after `mag_reference_s`), whatever their
+score, so a reference learnt inside a disturbance is replaced once the walk leaves it
+(a reference fed only by accepted samples would lock the Earth's field out); set
+`mag_norm_ut` / `mag_dip_deg` to fix them to the site's values (e.g. from NOAA's World
+Magnetic Model). When the learnt references move by more than twice the tolerances from
+those the heading was started with, that heading came from a field now taken for a
+disturbance: its variance is raised back to at least mag_sigma^2 + J P_h J' and its
+correlations with b and h are dropped (`counts["restarts"]`), so the new field restarts it
+rather than its error being taken for a bias or a hard-iron offset.
 Start: psi is the circular mean of psi_mag - psi_gyro over the first `mag_reference_s`
-of samples that agree with the gyro, carried forward by the gyro. The references of
-magnitude and dip are learnt: the median of the first
-`mag_reference_s` seconds of samples that agree with the gyro, then a slow average
-(`mag_reference_tau_s`) over accepted samples; set `mag_norm_ut` / `mag_dip_deg` to fix
-them to the site's values (e.g. from NOAA's World Magnetic Model).
+of samples that agree with the gyro and the references, carried forward by the gyro, with
+var = mag_sigma^2 + J P_h J' and cov(d_psi, d_h) = -J P_h (the start inherits the
+hard-iron error); if no sample agrees within `mag_start_timeout_s`, the circular mean of
+all of them, its circular variance added.
 
 No gyro: psi follows the magnetometer alone (the KF with a heading random walk of
-`no_gyro_heading_rw_rad_rt_s`). No magnetometer: psi starts at 0 (the walking axis'
-initial direction is pdr_odom +x, not magnetic east) and its variance says the absolute
-heading is unknown."""
+`no_gyro_heading_rw_rad_rt_s`; h is not observable and not estimated). No magnetometer:
+psi starts at 0 (the walking axis' initial direction is pdr_odom +x, not magnetic east)
+and its variance says the absolute heading is unknown; a magnetometer appearing later
+references it through the same start procedure."""
 
 from __future__ import annotations
 
@@ -56,8 +74,11 @@ from dataclasses import dataclass
 
 import numpy as np
 from filterpy.kalman import KalmanFilter
+from numpy.typing import NDArray
 
 from indoorloc_core.geometry import wrap_angle
+
+from .magcal import RotationPairs, field_heading_jacobian
 
 Vec3 = tuple[float, float, float]
 
@@ -87,7 +108,25 @@ class HeadingConfig:
     mag_norm_ut: float = 0.0
     mag_dip_deg: float = 0.0
     mag_reference_s: float = 2.0
-    mag_reference_tau_s: float = 30.0
+    mag_reference_window_s: float = 60.0
+    """Window of the running medians of |f| and dip (s): long enough that disturbances
+    (metres of walking) are a minority in it, short enough to follow a new building."""
+    mag_start_timeout_s: float = 10.0
+    """Start from all samples if none agreed with gyro and references for this long (s)."""
+    hard_iron_sigma0_ut: float = 5.0
+    """Prior sigma per axis of the residual hard-iron offset after the operating system's
+    own calibration (uT); 0 disables the estimate. Phone hard iron is tens of uT; the
+    OS's estimate, learnt wherever the phone was, is often several uT off."""
+    hard_iron_rw_ut_rt_s: float = 0.01
+    """Random walk of the hard-iron offset (uT/sqrt(s)): 0.6 uT per hour (temperature)."""
+    hard_iron_window_s: float = 1.0
+    """Time between the two samples of a hard-iron pair (s): long enough to turn, short
+    enough to stay within a metre or so of walking."""
+    hard_iron_pair_sigma_ut: float = 2.0
+    """Sigma per axis of one sample of a pair (uT): sensor noise (~0.5 uT) plus the change
+    of a building's field over a metre (1-2 uT away from iron)."""
+    hard_iron_gate_chi2: float = 11.34
+    """Gate of a pair's innovation (chi-square, 3 dof, 99 %)."""
     no_gyro_heading_rw_rad_rt_s: float = 0.2
 
 
@@ -141,20 +180,22 @@ class HeadingFilter:
             raise ValueError(f"walk axis must be one of {', '.join(AXES)}, got {axis!r}")
         self.axis_b = AXES[axis]
         c = self.config
-        self.kf = KalmanFilter(dim_x=2, dim_z=1)
-        self.kf.H = np.array([[1.0, 0.0]])
-        self.kf.P = np.diag([math.pi**2, c.gyro_bias_sigma0_rad_s**2])
+        self.kf = KalmanFilter(dim_x=5, dim_z=1)
+        self.kf.H = np.array([[1.0, 0.0, 0.0, 0.0, 0.0]])
+        self.kf.P = np.diag([math.pi**2, c.gyro_bias_sigma0_rad_s**2]
+                            + [c.hard_iron_sigma0_ut**2] * 3)
         self.psi = 0.0  # nominal heading (rad)
         self.bias = 0.0  # nominal bias of the rate about the vertical (rad/s)
+        self.hard_iron = np.zeros(3)  # nominal residual hard-iron offset (uT, body)
+        self.estimate_hard_iron = c.hard_iron_sigma0_ut > 0.0
+        self._pairs = RotationPairs(c.hard_iron_window_s)
         self.initialized = False
         self.referenced = False  # psi is relative to magnetic east (a magnetometer seen)
         self.has_gyro = False
         self._t_pred: float | None = None  # time of the last covariance prediction
-        self._t_gyro: float | None = None
         self._psi_gyro = 0.0  # bias-corrected gyro heading, never corrected
         self._hist: deque[tuple[float, float, float]] = deque()  # (t, psi_mag, psi_gyro)
-        self._ref_samples: list[tuple[float, float]] = []
-        self._ref_t0: float | None = None
+        self._ref_buf: deque[tuple[float, float, float]] = deque()  # (t, norm, dip)
         self.ref_norm_ut = c.mag_norm_ut if c.mag_norm_ut > 0 else 0.0
         self.ref_dip_rad = math.radians(c.mag_dip_deg) if c.mag_norm_ut > 0 else 0.0
         self.ref_ready = c.mag_norm_ut > 0
@@ -162,7 +203,13 @@ class HeadingFilter:
         self._init_t0: float | None = None
         self._init_sum = (0.0, 0.0)
         self._init_n = 0
-        self.counts = {"accepted": 0, "downweighted": 0, "rejected": 0}
+        self._init_all = (0.0, 0.0, 0)
+        # the references when the heading was (re)started from the magnetometer; a change
+        # beyond twice the tolerances restarts the heading's covariance
+        self._ref_at_start: tuple[float, float] | None = None
+        self._ref_changed = False
+        self.counts = {"accepted": 0, "downweighted": 0, "rejected": 0,
+                       "hard_iron_used": 0, "hard_iron_rejected": 0, "restarts": 0}
         self.disturbed = False
 
     # ------------------------------------------------------------------ state
@@ -181,17 +228,28 @@ class HeadingFilter:
             return
         self._t_pred = t_s
         c = self.config
+        F = np.eye(5)
+        Q = np.zeros((5, 5))
         if self.has_gyro:
             qg = c.gyro_noise_rad_rt_s**2
             qb = c.gyro_bias_rw_rad_s_rt_s**2
-            F = np.array([[1.0, -T], [0.0, 1.0]])
-            Q = np.array([[qg * T + qb * T**3 / 3.0, -qb * T**2 / 2.0],
-                          [-qb * T**2 / 2.0, qb * T]])
+            F[0, 1] = -T
+            Q[:2, :2] = [[qg * T + qb * T**3 / 3.0, -qb * T**2 / 2.0],
+                         [-qb * T**2 / 2.0, qb * T]]
         else:
-            F = np.eye(2)
-            Q = np.diag([c.no_gyro_heading_rw_rad_rt_s**2 * T, 0.0])
+            Q[0, 0] = c.no_gyro_heading_rw_rad_rt_s**2 * T
+        if self.estimate_hard_iron:
+            Q[2:, 2:] = np.eye(3) * (c.hard_iron_rw_ut_rt_s**2 * T)
         # x = F x (x = 0 between updates);  P = F P F' + Q
         self.kf.predict(F=F, Q=Q)
+
+    def _inject(self) -> None:
+        """Move the error estimate into the nominal state and reset it."""
+        x = self.kf.x[:, 0]
+        self.psi = float(wrap_angle(self.psi + float(x[0])))
+        self.bias += float(x[1])
+        self.hard_iron = self.hard_iron + x[2:]
+        self.kf.x = np.zeros((5, 1))
 
     def propagate(self, t_s: float, dt_s: float, gyro: Vec3 | None, up_b: Vec3) -> None:
         """One IMU sample: integrate the heading with the gyro (if any)."""
@@ -200,15 +258,13 @@ class HeadingFilter:
         if not self.has_gyro:
             self.has_gyro = True
             self.kf.P[1, 1] = self.config.gyro_bias_sigma0_rad_s**2
-        if not self.initialized:
-            # no heading yet: keep the gyro heading running for the consistency test
-            rate = azimuth_rate(gyro, up_b, self.axis_b)
-            self._psi_gyro += (rate - self.bias) * dt_s
-            return
+        if self.estimate_hard_iron:
+            self._pairs.gyro(dt_s, gyro)
         rate = azimuth_rate(gyro, up_b, self.axis_b) - self.bias
-        # psi <- psi + (dpsi/dt - b) dt
-        self.psi = float(wrap_angle(self.psi + rate * dt_s))
         self._psi_gyro += rate * dt_s
+        if self.initialized:
+            # psi <- psi + (dpsi/dt - b) dt
+            self.psi = float(wrap_angle(self.psi + rate * dt_s))
         if self._t_pred is not None and t_s - self._t_pred >= 0.05:
             self._predict_cov(t_s)
 
@@ -218,31 +274,65 @@ class HeadingFilter:
             return
         self.initialized = True
         self.psi = 0.0
+        self.kf.P[0, :] = 0.0
+        self.kf.P[:, 0] = 0.0
         self.kf.P[0, 0] = math.pi**2
         self._t_pred = t_s
 
     # ------------------------------------------------------------------ magnetometer
-    def _reference(self, t_s: float, norm_ut: float, dip: float, steady: bool) -> None:
-        c = self.config
-        if c.mag_norm_ut > 0:
+    def _hard_iron_pair(self, t_s: float, field_ut: Vec3) -> None:
+        """Equation (1) of magcal.py as a 3-D measurement of the hard-iron error."""
+        pair = self._pairs.pair(t_s, field_ut)
+        if pair is None:
             return
-        if not self.ref_ready:
-            if self._ref_t0 is None:
-                self._ref_t0 = t_s
-            if steady:
-                self._ref_samples.append((norm_ut, dip))
-            if t_s - self._ref_t0 >= c.mag_reference_s and len(self._ref_samples) >= 5:
-                norms = sorted(s[0] for s in self._ref_samples)
-                dips = sorted(s[1] for s in self._ref_samples)
-                self.ref_norm_ut = norms[len(norms) // 2]
-                self.ref_dip_rad = dips[len(dips) // 2]
-                self.ref_ready = True
-                self._ref_samples = []
+        z_raw, hm = pair
+        self._predict_cov(t_s)
+        H = np.zeros((3, 5))
+        H[:, 2:] = hm
+        R = np.eye(3) * (2.0 * self.config.hard_iron_pair_sigma_ut**2)
+        z = (z_raw - hm @ self.hard_iron).reshape(3, 1)  # innovation of the nominal state
+        S = H @ self.kf.P @ H.T + R
+        if float(z[:, 0] @ np.linalg.solve(S, z[:, 0])) > self.config.hard_iron_gate_chi2:
+            self.counts["hard_iron_rejected"] += 1
+            return
+        self.kf.x = np.zeros((5, 1))
+        self.kf.update(z, R=R, H=H)  # Joseph form
+        self._inject()
+        self.counts["hard_iron_used"] += 1
+
+    def _reference(self, t_s: float, norm_ut: float, dip: float, steady: bool) -> None:
+        """Learnt references: the medians of |m| and dip over the last
+        `mag_reference_window_s` of gyro-consistent samples (one every 0.2 s)."""
+        c = self.config
+        if c.mag_norm_ut > 0 or not steady:
+            return
+        buf = self._ref_buf
+        if buf and t_s - buf[-1][0] < 0.2:
+            return
+        buf.append((t_s, norm_ut, dip))
+        while t_s - buf[0][0] > c.mag_reference_window_s:
+            buf.popleft()
+        if len(buf) >= 5 and buf[-1][0] - buf[0][0] >= min(c.mag_reference_s,
+                                                             c.mag_reference_window_s):
+            norms = sorted(b[1] for b in buf)
+            dips = sorted(b[2] for b in buf)
+            self.ref_norm_ut = norms[len(norms) // 2]
+            self.ref_dip_rad = dips[len(dips) // 2]
+            self.ref_ready = True
+            r0 = self._ref_at_start
+            if r0 is not None and (
+                    abs(self.ref_norm_ut - r0[0]) > 2.0 * c.mag_norm_tolerance_ut
+                    or abs(self.ref_dip_rad - r0[1]) > 2.0 * math.radians(c.mag_dip_tolerance_deg)):
+                self._ref_changed = True
 
     def mag_update(self, t_s: float, field_t: Vec3, up_b: Vec3) -> MagResult:
         """One magnetometer sample (tesla, body frame) with the current up vector."""
         c = self.config
-        field = (field_t[0] * 1e6, field_t[1] * 1e6, field_t[2] * 1e6)  # uT
+        raw = (field_t[0] * 1e6, field_t[1] * 1e6, field_t[2] * 1e6)  # uT
+        if self.estimate_hard_iron:
+            self._hard_iron_pair(t_s, raw)
+        hi = self.hard_iron
+        field = (raw[0] - float(hi[0]), raw[1] - float(hi[1]), raw[2] - float(hi[2]))
         norm_ut = math.sqrt(_dot(field, field))
         psi_m = mag_heading(field, up_b, self.axis_b)
         if psi_m is None or norm_ut < 1.0:
@@ -258,7 +348,8 @@ class HeadingFilter:
             _, m0, g0 = self._hist[0]
             gyro_dev = abs(float(wrap_angle((psi_m - m0) - (self._psi_gyro - g0))))
             checked = True
-        steady = gyro_dev <= math.radians(c.mag_gyro_tolerance_deg)
+        steady = gyro_dev <= math.radians(c.mag_gyro_tolerance_deg) and (
+            checked or not self.has_gyro)
         self._reference(t_s, norm_ut, dip, steady)
         score = gyro_dev / math.radians(c.mag_gyro_tolerance_deg) if self.has_gyro else 0.0
         reason = "gyro disagreement" if score > 1.0 else ""
@@ -270,57 +361,103 @@ class HeadingFilter:
             if s_dip > score:
                 score, reason = s_dip, "inclination"
         self.disturbed = score > 1.0
-
-        if not self.initialized:
-            # start: the circular mean of psi_mag - psi_gyro over the first
-            # `mag_reference_s` of samples that agree with the gyro, carried to now
-            if self._init_t0 is None:
-                self._init_t0 = t_s
-            if score <= 1.0 and (checked or not self.has_gyro):
-                d = psi_m - self._psi_gyro
-                self._init_sum = (self._init_sum[0] + math.cos(d), self._init_sum[1] + math.sin(d))
-                self._init_n += 1
-            if t_s - self._init_t0 >= c.mag_reference_s and self._init_n >= 5:
-                mean = math.atan2(self._init_sum[1], self._init_sum[0])
-                self.initialized = True
-                self.referenced = True
-                self.psi = float(wrap_angle(mean + self._psi_gyro))
-                self.kf.P[0, 0] = c.mag_sigma_rad**2
-                self._t_pred = t_s
-                self._t_last_update = t_s
-                return MagResult("init", "", score)
-            return MagResult("skipped", "starting", score)
-        if not self.referenced:  # was started without magnetometer: adopt it now
-            self.referenced = True
-            self.psi = psi_m
-            self.kf.P[0, 0] = c.mag_sigma_rad**2
-            return MagResult("init", "", score)
+        if not self.referenced:
+            return self._start(t_s, psi_m, score, checked, self._mag_h(field, up_b))
+        if self._ref_at_start is None and self.ref_ready:
+            self._ref_at_start = (self.ref_norm_ut, self.ref_dip_rad)
+        H = None
+        if self._ref_changed:
+            # the field now taken for the Earth's would have been rejected by the references
+            # the heading was learnt with: that heading came from a disturbance. Forget its
+            # certainty and its ties to b and h (the bias, learnt from heading changes, and
+            # the hard iron, from the gyro, stay), so the new field re-starts it.
+            self._ref_changed = False
+            self._ref_at_start = (self.ref_norm_ut, self.ref_dip_rad)
+            H = self._mag_h(field, up_b)
+            P = self.kf.P
+            var = max(self.variance, c.mag_sigma_rad**2 + float(H[0, 2:] @ P[2:, 2:] @ H[0, 2:]))
+            P[0, :] = 0.0
+            P[:, 0] = 0.0
+            P[0, 0] = var
+            self.counts["restarts"] += 1
         if self._t_last_update is not None and t_s - self._t_last_update < c.mag_update_period_s:
             return MagResult("skipped", "rate", score)
         if score > 2.0:
             self.counts["rejected"] += 1
             return MagResult("rejected", reason, score)
         self._predict_cov(t_s)
+        if H is None:
+            H = self._mag_h(field, up_b)
         r = c.mag_sigma_rad**2 * (score**4 if score > 1.0 else 1.0)
         z = float(wrap_angle(psi_m - self.psi))
-        s_innov = float(self.kf.P[0, 0]) + r
+        s_innov = float((H @ self.kf.P @ H.T)[0, 0]) + r
         if z * z / s_innov > c.mag_gate_chi2:
             self.counts["rejected"] += 1
             return MagResult("rejected", "innovation gate", score)
         # K = P H' (H P H' + R)^-1;  dx = K z;  P = (I-KH) P (I-KH)' + K R K'  (Joseph)
-        self.kf.x = np.zeros((2, 1))
-        self.kf.update(np.array([[z]]), R=np.array([[r]]))
-        d_psi, d_b = float(self.kf.x[0, 0]), float(self.kf.x[1, 0])
-        # inject the error estimate into the nominal state and reset it
-        self.psi = float(wrap_angle(self.psi + d_psi))
-        self.bias += d_b
-        self.kf.x = np.zeros((2, 1))
+        self.kf.x = np.zeros((5, 1))
+        self.kf.update(np.array([[z]]), R=np.array([[r]]), H=H)
+        self._inject()
         self._t_last_update = t_s
-        if score <= 1.0 and not (c.mag_norm_ut > 0):
-            # slow average of the references over accepted samples
-            a = min(1.0, c.mag_update_period_s / c.mag_reference_tau_s)
-            self.ref_norm_ut += a * (norm_ut - self.ref_norm_ut)
-            self.ref_dip_rad += a * (dip - self.ref_dip_rad)
         status = "downweighted" if score > 1.0 else "accepted"
         self.counts[status] += 1
         return MagResult(status, reason, score)
+
+    def _mag_h(self, field: Vec3, up_b: Vec3) -> NDArray[np.float64]:
+        """H = [1, 0, d psi_mag / d field] of a magnetometer heading (the hard-iron part
+        zero when h is not estimated)."""
+        H = np.zeros((1, 5))
+        H[0, 0] = 1.0
+        if self.estimate_hard_iron and self.has_gyro:
+            jac = field_heading_jacobian(field, up_b)
+            if jac is not None:
+                H[0, 2:] = jac
+        return H
+
+    def _start(self, t_s: float, psi_m: float, score: float, checked: bool,
+               H: NDArray[np.float64]) -> MagResult:
+        """Start (or, after a start without magnetometer, reference) the heading: the
+        circular mean of psi_mag - psi_gyro over the first `mag_reference_s` of samples that
+        agree with the gyro and the references, carried to now by the gyro. If none do
+        within `mag_start_timeout_s` (every sample disturbed), the mean of all samples, with
+        their circular spread added to the variance."""
+        c = self.config
+        if self._init_t0 is None:
+            self._init_t0 = t_s
+        d = psi_m - self._psi_gyro
+        cd, sd = math.cos(d), math.sin(d)
+        self._init_all = (self._init_all[0] + cd, self._init_all[1] + sd, self._init_all[2] + 1)
+        if score <= 1.0 and (checked or not self.has_gyro):
+            self._init_sum = (self._init_sum[0] + cd, self._init_sum[1] + sd)
+            self._init_n += 1
+        elapsed = t_s - self._init_t0
+        if elapsed >= c.mag_reference_s and self._init_n >= 5:
+            sx, sy, spread = self._init_sum[0], self._init_sum[1], 0.0
+        elif elapsed >= max(c.mag_start_timeout_s, c.mag_reference_s) and self._init_all[2] >= 5:
+            sx, sy, n = self._init_all
+            rbar = min(1.0, math.hypot(sx, sy) / n)
+            spread = -2.0 * math.log(max(rbar, 1e-6))  # circular variance (rad^2)
+        else:
+            return MagResult("skipped", "starting", score)
+        self.initialized = True
+        self.referenced = True
+        self.psi = float(wrap_angle(math.atan2(sy, sx) + self._psi_gyro))
+        self._start_covariance(t_s, H, spread)
+        self._t_last_update = t_s
+        return MagResult("init", "" if spread == 0.0 else "all samples disturbed", score)
+
+    def _start_covariance(self, t_s: float, H: NDArray[np.float64], spread: float) -> None:
+        """Covariance of the heading just taken from the magnetometer: psi_hat = psi +
+        v + J d_h, so var = sigma^2 + spread + J P_h J', cov(d_psi, d_h) = -J P_h (no tie
+        to b)."""
+        c = self.config
+        P = self.kf.P
+        j = H[0, 2:]
+        ph = P[2:, 2:]
+        P[0, :] = 0.0
+        P[:, 0] = 0.0
+        P[0, 0] = min(c.mag_sigma_rad**2 + spread + float(j @ ph @ j), math.pi**2)
+        P[0, 2:] = -(j @ ph)
+        P[2:, 0] = P[0, 2:]
+        if self._t_pred is None:
+            self._t_pred = t_s
