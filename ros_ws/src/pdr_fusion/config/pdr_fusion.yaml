@@ -218,6 +218,13 @@ pdr_fusion:
     # Largest factor on a source's reported covariance. Default: 100.0. Range: 1.0 ..
     # 1000000.0. [ADVANCED]
     fix_max_cov_scale: 100.0
+    # Steady-state sigma of the plane matcher's slowly varying error, a state of the filter:
+    # its fixes share the same planes' drift for tens of metres, so they are not independent
+    # (m; 0: none). Default: 0.2. Range: 0.0 .. 100.0. [ADVANCED]
+    plane_bias_sigma_m: 0.2
+    # Correlation time of that error (s; first-order Gauss-Markov). Default: 30.0. Range:
+    # 0.1 .. 1000000.0. [ADVANCED]
+    plane_bias_time_s: 30.0
     # This many consecutive, mutually consistent rejected fixes of one source restart the
     # position from them (0: never). Default: 5. Range: 0 .. 1000. [ADVANCED]
     reacquire_after_rejections: 5

@@ -180,6 +180,11 @@ PARAMS: tuple[ParamSpec, ...] = (
        "its normalised innovations (adaptive R; 0: off)", 0.0, 1e6),
     _p("fix_max_cov_scale", 100.0, "largest factor on a source's reported covariance",
        1.0, 1e6),
+    _p("plane_bias_sigma_m", 0.2, "steady-state sigma of the plane matcher's slowly varying "
+       "error, a state of the filter (its fixes share the same planes' drift for tens of "
+       "metres) (m; 0: none)", 0.0, 100.0),
+    _p("plane_bias_time_s", 30.0, "correlation time of that error (s; first-order "
+       "Gauss-Markov)", 0.1, 1e6),
     _p("reacquire_after_rejections", 5, "this many consecutive, mutually consistent "
        "rejected fixes of one source restart the position from them (0: never)", 0, 1000),
     _p("reacquire_quiet_s", 10.0, "no restart from a source while another source had a "
@@ -292,6 +297,8 @@ def build_configs(cfg: Mapping[str, Any]) -> tuple[PdrConfig, FusionConfig]:
         reacquire_quiet_s=cfg["reacquire_quiet_s"],
         fix_adaptive_window=cfg["fix_adaptive_window"],
         fix_max_cov_scale=cfg["fix_max_cov_scale"],
+        plane_bias_sigma_m=cfg["plane_bias_sigma_m"],
+        plane_bias_time_s=cfg["plane_bias_time_s"],
         gate_prob_plane_matcher=cfg["gate_prob_plane_matcher"],
         gate_prob_marker_locator=cfg["gate_prob_marker_locator"],
         gate_prob_relocalization=cfg["gate_prob_relocalization"],

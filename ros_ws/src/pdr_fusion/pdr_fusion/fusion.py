@@ -3,7 +3,7 @@ every absolute fix.
 
 State (all in `map`):
 
-    x = [p_x, p_y, theta, delta, b_L, mu]
+    x = [p_x, p_y, theta, delta, b_L, mu, b_x, b_y]
 
 * p: the device (base_link) position (m);
 * theta: yaw of the map <- odom rotation (rad): device yaw in map = yaw_vio + theta, and
@@ -11,7 +11,11 @@ State (all in `map`):
 * delta: yaw of the map <- pdr_odom rotation (rad): magnetic declination, the floor plan's
   orientation and the PDR heading's slow errors; device yaw in map = yaw_pdr + delta;
 * b_L: additive step-length bias (m): true length = L_model + b_L;
-* mu: walking direction minus the walking axis' azimuth (rad): how the phone is held.
+* mu: walking direction minus the walking axis' azimuth (rad): how the phone is held;
+* b = (b_x, b_y): the plane matcher's slowly varying error (m): its fixes come from the
+  same planes for tens of metres, so their errors are one offset shared over that time,
+  not independent noise (four old walls 0.5 m off give 0.5 m off fixes for a minute);
+  a first-order Gauss-Markov process, b' = e^(-dt/tau_b) b, steady-state sigma s_b.
 
 Prediction (the motion model) comes from whichever input covers the time:
 
@@ -32,7 +36,8 @@ Prediction (the motion model) comes from whichever input covers the time:
       F: dp/db_L = phi [cos a, sin a], dp/ddelta = dp/dmu = phi (L_k + b_L) [-sin a, cos a]
       Q_p = R(a) diag(phi (s_L^2 + (k_L L)^2), phi (L s_psi)^2) R(a)'
 
-* time: random walks of theta, delta, b_L and mu; with neither VIO nor IMU the position
+* time: random walks of theta, delta, b_L and mu, the decay of b
+  (F_b = e^(-dt/tau_b), Q_b = s_b^2 (1 - e^(-2 dt/tau_b))); with neither VIO nor IMU the position
   grows by the "blind" random walk (a pedestrian could be walking anywhere), with IMU but
   no steps by the small "still" random walk.
 
@@ -40,9 +45,9 @@ Measurements (each is a filterpy EKF update, Joseph form):
 
 * absolute fixes (`/plane_matcher/fix`, `/marker_locator/fix`, `/relocalization/fix`):
   z = [x, y] (+ yaw when given with a finite variance), h = [p_x, p_y, yaw_vio + theta]
-  (or yaw_pdr + delta without VIO); each gated by its own Mahalanobis threshold
-  d^2 = y' S^-1 y <= chi2.ppf(gate_prob, dim z); a fix that arrives late is moved to now
-  by the filter's own motion since its stamp;
+  (or yaw_pdr + delta without VIO), plus b for the plane matcher's; each gated by its
+  own Mahalanobis threshold d^2 = y' S^-1 y <= chi2.ppf(gate_prob, dim z); a fix that
+  arrives late is moved to now by the filter's own motion since its stamp;
 * PDR calibration, per step while VIO covered the step's interval (it does not move p):
 
       z = [L_k, psi_k, psi_k]
@@ -71,8 +76,10 @@ from indoorloc_core.geometry import wrap_angle
 
 FloatArray = NDArray[np.float64]
 
-PX, PY, TH, DL, BL, MU = range(6)
-DIM = 6
+PX, PY, TH, DL, BL, MU, BX, BY = range(8)
+DIM = 8
+#: the source whose fixes carry the slowly varying offset b
+BIASED_SOURCE = "plane_matcher"
 SOURCES = ("plane_matcher", "marker_locator", "relocalization")
 
 
@@ -114,6 +121,8 @@ class FusionConfig:
     reacquire_quiet_s: float = 10.0
     fix_adaptive_window: float = 20.0
     fix_max_cov_scale: float = 100.0
+    plane_bias_sigma_m: float = 0.2
+    plane_bias_time_s: float = 30.0
     gate_prob_plane_matcher: float = 0.999
     gate_prob_marker_locator: float = 0.999
     gate_prob_relocalization: float = 0.999
@@ -206,6 +215,7 @@ class FusionFilter:
         self.ekf = _Ekf(dim_x=DIM, dim_z=2)
         self.ekf.x = np.zeros(DIM)
         self.ekf.P = np.eye(DIM)
+        self.ekf.P[BX, BX] = self.ekf.P[BY, BY] = self.config.plane_bias_sigma_m**2
         self.initialized = False
         self.theta_valid = False
         self.delta_valid = False
@@ -312,8 +322,16 @@ class FusionFilter:
         q[DL] = c.pdr_heading_rw_rad_per_sqrt_s**2 * dt
         q[BL] = c.length_bias_rw_m_per_sqrt_s**2 * dt
         q[MU] = c.mount_rw_rad_per_sqrt_s**2 * dt
-        # x unchanged;  P = P + Q
-        self._predict(self.x.copy(), np.eye(DIM), np.diag(q))
+        # b <- e^(-dt/tau) b (Gauss-Markov), the rest unchanged;  P = F P F' + Q
+        F = np.eye(DIM)
+        x = self.x.copy()
+        if c.plane_bias_time_s > 0.0:
+            phi = math.exp(-dt / c.plane_bias_time_s)
+            F[BX, BX] = F[BY, BY] = phi
+            x[BX] *= phi
+            x[BY] *= phi
+            q[BX] = q[BY] = c.plane_bias_sigma_m**2 * (1.0 - phi * phi)
+        self._predict(x, F, np.diag(q))
         self._record(t_ns)
 
     # ================================================================== VIO
@@ -574,6 +592,9 @@ class FusionFilter:
         z_list = [fx.x + float(shift[0]), fx.y + float(shift[1])]
         h_list = [float(x[PX]), float(x[PY])]
         H_rows = [np.eye(DIM)[PX], np.eye(DIM)[PY]]
+        if source == BIASED_SOURCE:  # h = p + b
+            h_list = [float(x[PX] + x[BX]), float(x[PY] + x[BY])]
+            H_rows[0][BX] = H_rows[1][BY] = 1.0
         yaw_row = None
         if has_yaw:
             v = self._vio_at(fx.t_ns) if self.theta_valid else None
@@ -706,6 +727,7 @@ class FusionFilter:
         P[:2, :2] = cov
         P[BL, BL] = c.length_bias_sigma0_m**2
         P[MU, MU] = c.mount_sigma0_rad**2
+        self._init_bias(P, self._init_source)
         theta_ok = delta_ok = False
         if has_yaw:
             if v is not None:
@@ -746,6 +768,16 @@ class FusionFilter:
 
     _init_source = ""
 
+    def _init_bias(self, P: FloatArray, source: str) -> None:
+        """b starts at 0 with its steady-state variance; a position taken from a biased
+        fix (p = z - b) carries that variance too, anti-correlated with b."""
+        v = self.config.plane_bias_sigma_m**2
+        P[BX, BX] = P[BY, BY] = v
+        if source == BIASED_SOURCE:
+            P[PX, PX] += v
+            P[PY, PY] += v
+            P[PX, BX] = P[BX, PX] = P[PY, BY] = P[BY, PY] = -v
+
     def _two_fix_init(self, fx: Fix, cov: FloatArray, v: VioPose | None,
                       pdr: PdrHeading | None, now_ns: int) -> FixResult:
         """No yaw anywhere: wait for a second fix `init_baseline_m` away; the direction
@@ -770,6 +802,7 @@ class FusionFilter:
         P[TH, TH] = sig**2 + (0.02 * float(np.hypot(*do)) / float(np.hypot(*dm))) ** 2
         P[BL, BL] = c.length_bias_sigma0_m**2
         P[MU, MU] = c.mount_sigma0_rad**2
+        self._init_bias(P, self._init_source)
         self.ekf.x, self.ekf.P = x, P
         self.initialized, self.theta_valid, self.delta_valid = True, True, False
         self.t_ns = max(now_ns, fx.t_ns)

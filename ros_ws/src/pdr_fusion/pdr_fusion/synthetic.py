@@ -4,7 +4,8 @@ nodes do not read ground truth).
 `TruthFixSource` is a component that subscribes to `/ground_truth/pose` and publishes a
 fix on a chosen topic (default `/relocalization/fix`): the true pose plus Gaussian noise
 of the sigma it reports, at a chosen rate and time window, with optional planted
-outliers (a position offset of `outlier_m`, reported with the usual covariance). Used
+outliers (a position offset of `outlier_m`, reported with the usual covariance) and an
+optional constant offset it does not report (a biased source). Used
 through `indoorloc_core.offline.run_offline` like any component."""
 
 from __future__ import annotations
@@ -37,6 +38,8 @@ class TruthFixSource(Component):
         ParamSpec("outlier_m", 5.0, "offset of an outlier (m)"),
         ParamSpec("seed", 0, "random seed", min=0),
         ParamSpec("only_first", False, "emit one fix only (a known start)"),
+        ParamSpec("offset_x_m", 0.0, "constant offset added to every fix, unreported (m)"),
+        ParamSpec("offset_y_m", 0.0, "... along y (m)"),
     )
 
     def __init__(self, values: Mapping[str, Any] | None = None,
@@ -62,8 +65,8 @@ class TruthFixSource(Component):
         self.next_ns = stamp_ns + int(c["period_s"] * 1e9)
         p, q = msg.pose.position, msg.pose.orientation
         s = c["sigma_m"]
-        x = p.x + s * self.rng.standard_normal()
-        y = p.y + s * self.rng.standard_normal()
+        x = p.x + c["offset_x_m"] + s * self.rng.standard_normal()
+        y = p.y + c["offset_y_m"] + s * self.rng.standard_normal()
         self.emitted += 1
         if c["outlier_every"] and self.emitted % c["outlier_every"] == 0:
             a = self.rng.uniform(0, 2 * math.pi)

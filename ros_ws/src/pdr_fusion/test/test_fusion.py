@@ -309,3 +309,26 @@ def test_imu_only_with_a_known_start(sim_demo: Path, driver: Drive, truth_of: Tr
     # honest: the error stays within 3 sigma nearly everywhere
     assert float(np.mean(err < 3.0 * sig)) > 0.95
     assert comp.fusion.counts["steps_predicted"] > 80
+
+
+@pytest.mark.parametrize("bias_sigma_m", [0.2, 0.0])
+def test_a_biased_plane_source_is_learnt_as_its_offset(
+        sim_demo: Path, driver: Drive, truth_of: Truth, bias_sigma_m: float) -> None:
+    """Plane fixes at 2 Hz all 0.4 m off (reporting 5 cm), unbiased marker fixes every 8 s:
+    with the plane offset a state, the filter learns it from the markers and the position
+    stays near the truth; with plane fixes taken as independent (sigma 0), it follows them."""
+    comp = fusion(plane_bias_sigma_m=bias_sigma_m)
+    planes = TruthFixSource({"topic": "/plane_matcher/fix", "period_s": 0.5, "sigma_m": 0.05,
+                             "yaw_sigma_deg": 0.0, "offset_x_m": 0.4, "seed": 5})
+    markers = TruthFixSource({"topic": "/marker_locator/fix", "period_s": 8.0, "sigma_m": 0.05,
+                              "yaw_sigma_deg": 2.0, "seed": 6})
+    outs = driver([comp, planes, markers], sim_demo / "input")
+    t, e, _ = errors(outs, truth_of(sim_demo / "input"))
+    late = t >= t[0] + 60 * S
+    assert int(late.sum()) > 500
+    mean_ex = float(np.mean(e[late, 0]))
+    if bias_sigma_m > 0.0:
+        assert abs(mean_ex) < 0.15, mean_ex
+        assert float(comp.fusion.x[6]) == pytest.approx(0.4, abs=0.15)
+    else:
+        assert mean_ex > 0.25, mean_ex
