@@ -294,3 +294,43 @@ def test_pdr_engine_walks_a_square() -> None:
     assert closure < 0.1 * eng.distance_m
     cov = eng.position_cov()
     assert np.all(np.linalg.eigvalsh(cov) > 0)
+
+
+def test_magnetometer_ahead_of_the_imu_waits_for_it() -> None:
+    """Live, /imu/mag can be handled before /imu/data samples stamped earlier (two topics,
+    one reorder window): the engine applies each magnetometer sample once the IMU has
+    passed its stamp, so the heading is the same as with the streams merged in stamp
+    order. Feeding the mag samples 0.2 s early (a burst of IMU late) gives the same
+    heading, sample for sample."""
+    rng = np.random.default_rng(8)
+    dt = 0.01
+    n = 3000
+    field = np.array([0.0, 22e-6, -43e-6])
+    t_ns = (np.arange(n) * dt * 1e9).astype(np.int64) + 5_000_000  # mag/IMU stamps differ
+    rate = 0.3 * np.sin(np.arange(n) * dt * 0.5)
+    yaw = np.cumsum(rate) * dt
+    gyro = [(0.0, 0.0, float(r + 1e-3 * rng.standard_normal())) for r in rate]
+    accel = [(0.05 * rng.standard_normal(), 0.05 * rng.standard_normal(), G) for _ in rate]
+    mags = []
+    for k in range(0, n, 2):
+        c, s = math.cos(yaw[k]), math.sin(yaw[k])
+        mags.append((int(t_ns[k]) + 3_000_000,
+                     (c * field[0] + s * field[1], -s * field[0] + c * field[1], field[2])))
+
+    def run(lead_ns: int) -> list[float]:
+        eng = PdrEngine()
+        events = [(int(t), 0, i) for i, t in enumerate(t_ns)]
+        events += [(t - lead_ns, 1, j) for j, (t, _) in enumerate(mags)]  # arrival order
+        events.sort()
+        psi = []
+        for _, kind, i in events:
+            if kind == 0:
+                eng.imu(int(t_ns[i]), accel[i], gyro[i])
+                psi.append(eng.heading.psi if eng.heading.initialized else math.nan)
+            else:
+                eng.mag(*mags[i])
+        return psi
+
+    in_order, early = run(0), run(200_000_000)
+    assert sum(math.isfinite(p) for p in in_order) > 2000
+    assert np.allclose(in_order, early, equal_nan=True, atol=1e-12)
