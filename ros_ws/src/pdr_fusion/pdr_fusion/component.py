@@ -8,7 +8,7 @@ Wiring (the algorithms are in `pdr.py` and `fusion.py`):
   calibration against VIO);
 * `/vio/odom` -> `FusionFilter.vio` (prediction from pose differences);
   `/localization/odom` and `/localization/map_to_odom` per VIO pose once a fix has been
-  accepted;
+  accepted, published at the pose's arrival (`peek`, ahead of the reorder window);
 * `/plane_matcher/fix`, `/marker_locator/fix`, `/relocalization/fix` -> gated updates;
 * tick (`tick_period_s`): random walks up to now, `/localization/odom` while VIO is not
   driving, staleness of every input, `/diagnostics` every `diagnostics_period_s` and on
@@ -368,6 +368,7 @@ class PdrFusionComponent(Component):
         self._last_heading_var: float | None = None
         self._vio_msg: Any = None
         self._vio_pose: VioPose | None = None
+        self._peeked_ns: int | None = None  # the VIO sample `peek` published last
         self._last_psi: float | None = None
         self._psi_hist: list[tuple[int, float]] = []
         self.steps_total = 0
@@ -496,17 +497,22 @@ class PdrFusionComponent(Component):
         self._accept(st, t)
         self._vio_msg = msg
         self._vio_pose = pose
-        peeked = self._peek_ok(t)  # `peek` published this sample's pose already
+        # did `peek` publish this sample's outputs already? (Live, the first fix may still
+        # have been in the reorder window when the sample arrived: then it did not.)
+        peeked = self._peeked_ns == t
         self.fusion.vio(pose, self._pdr_heading(), self._fresh(IMU, t))
-        outs = [] if peeked else self._odom_out(t)
+        return [] if peeked else self._odom_out(t) + self._m2o_out(t, pose)
+
+    def _m2o_out(self, t: int, pose: VioPose) -> list[Output]:
+        """/localization/map_to_odom at `t` from the correction as it stands. It is the same
+        before and after a VIO delta (p and p_vio move together); only fixes change it."""
         m2o = self.fusion.map_to_odom()
-        if m2o is not None and self.fusion.vio_fresh(t):
-            tr = adapters.transform(t, self.config["map_frame"], self.config["odom_frame"],
-                                    m2o[:2], self.fusion.z_m - pose.z if self.fusion.z_var < 1e3
-                                    else 0.0, m2o[2], self.types)
-            if tr is not None:
-                outs.append(Output(M2O_OUT, tr))
-        return outs
+        if m2o is None or not self.fusion.vio_fresh(t):
+            return []
+        tr = adapters.transform(t, self.config["map_frame"], self.config["odom_frame"],
+                                m2o[:2], self.fusion.z_m - pose.z if self.fusion.z_var < 1e3
+                                else 0.0, m2o[2], self.types)
+        return [Output(M2O_OUT, tr)] if tr is not None else []
 
     def _fix(self, topic: str, t: int, msg: Any, st: InputState) -> list[Output]:
         fx, reason = adapters.fix_from_msg(t, msg, self.config["map_frame"])
@@ -540,9 +546,10 @@ class PdrFusionComponent(Component):
         return self.fusion.initialized and self._vio_pose is not None and self.fusion.vio_fresh(t)
 
     def peek(self, topic: str, stamp_ns: int, msg: Any) -> list[Output]:
-        """/localization/odom for a VIO sample at once: the current map<-odom correction
-        applied to it (live this runs before the reorder window, so the main output is not
-        delayed by it; the correction itself is updated in stamp order in `handle`)."""
+        """/localization/odom and /localization/map_to_odom for a VIO sample at once: the
+        current map<-odom correction applied to it (live this runs before the reorder
+        window, so neither output is delayed by it; the correction itself is updated in
+        stamp order in `handle`)."""
         if topic != VIO or not self._peek_ok(stamp_ns):
             return []
         st = self.state.get(topic)
@@ -551,7 +558,10 @@ class PdrFusionComponent(Component):
         pose = adapters.vio_pose(stamp_ns, msg, self.pdr.heading.axis_b)
         if pose is None:
             return []
-        return self._odom_out(stamp_ns, pose, msg)
+        outs = self._odom_out(stamp_ns, pose, msg) + self._m2o_out(stamp_ns, pose)
+        if outs:
+            self._peeked_ns = stamp_ns
+        return outs
 
     def _odom_out(self, t: int, vio_pose: Any = None, vio_msg: Any = None) -> list[Output]:
         f = self.fusion

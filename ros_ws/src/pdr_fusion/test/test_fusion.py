@@ -332,3 +332,29 @@ def test_a_biased_plane_source_is_learnt_as_its_offset(
         assert float(comp.fusion.x[6]) == pytest.approx(0.4, abs=0.15)
     else:
         assert mean_ex > 0.25, mean_ex
+
+
+def test_vio_sample_outputs_are_published_at_its_arrival(sim_demo: Path, driver: Drive) -> None:
+    """`peek` (ahead of the node's reorder window) publishes both /localization/odom and
+    /localization/map_to_odom for a VIO sample; `handle` of the same sample then publishes
+    neither again, and the correction peek gave is the one the filter holds after the
+    sample (a VIO delta moves p and p_vio together)."""
+    from indoorloc_core import bagio
+
+    comp = fusion()
+    src = TruthFixSource({"period_s": 2.0, "sigma_m": 0.1, "yaw_sigma_deg": 2.0, "seed": 4})
+    driver([comp, src], sim_demo / "input", stop_s=30.0)
+    assert comp.fusion.initialized
+    last = comp.state["/vio/odom"].last_ns
+    assert last is not None
+    m = next(m for m in bagio.iter_messages(sim_demo / "input", {"/vio/odom"})
+             if m.stamp_ns > last)
+    peeked = comp.peek(m.topic, m.stamp_ns, m.msg)
+    assert sorted(o.topic for o in peeked) == ["/localization/map_to_odom", "/localization/odom"]
+    handled = comp.handle(m.topic, m.stamp_ns, m.msg)
+    assert not any(o.topic.startswith("/localization/") for o in handled)
+    tf = next(o.msg for o in peeked if o.topic == "/localization/map_to_odom")
+    after = comp.fusion.map_to_odom()
+    assert after is not None
+    t = tf.transform.translation
+    assert (t.x, t.y) == pytest.approx(after[:2], abs=1e-9)
