@@ -21,6 +21,7 @@ as invalid (`counters.dropped["<topic>:out_of_order"]`, `"<topic>:invalid"`)."""
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -368,7 +369,9 @@ class PdrFusionComponent(Component):
         self._last_heading_var: float | None = None
         self._vio_msg: Any = None
         self._vio_pose: VioPose | None = None
-        self._peeked_ns: int | None = None  # the VIO sample `peek` published last
+        # stamps of the VIO samples whose outputs `peek` published, not yet handled (live,
+        # a few: those inside the node's reorder window), in arrival = stamp order
+        self._peeked: deque[int] = deque()
         self._last_psi: float | None = None
         self._psi_hist: list[tuple[int, float]] = []
         self.steps_total = 0
@@ -499,7 +502,11 @@ class PdrFusionComponent(Component):
         self._vio_pose = pose
         # did `peek` publish this sample's outputs already? (Live, the first fix may still
         # have been in the reorder window when the sample arrived: then it did not.)
-        peeked = self._peeked_ns == t
+        while self._peeked and self._peeked[0] < t:
+            self._peeked.popleft()
+        peeked = bool(self._peeked) and self._peeked[0] == t
+        if peeked:
+            self._peeked.popleft()
         self.fusion.vio(pose, self._pdr_heading(), self._fresh(IMU, t))
         return [] if peeked else self._odom_out(t) + self._m2o_out(t, pose)
 
@@ -560,7 +567,7 @@ class PdrFusionComponent(Component):
             return []
         outs = self._odom_out(stamp_ns, pose, msg) + self._m2o_out(stamp_ns, pose)
         if outs:
-            self._peeked_ns = stamp_ns
+            self._peeked.append(stamp_ns)
         return outs
 
     def _odom_out(self, t: int, vio_pose: Any = None, vio_msg: Any = None) -> list[Output]:

@@ -358,3 +358,23 @@ def test_vio_sample_outputs_are_published_at_its_arrival(sim_demo: Path, driver:
     assert after is not None
     t = tf.transform.translation
     assert (t.x, t.y) == pytest.approx(after[:2], abs=1e-9)
+
+
+def test_samples_peeked_ahead_of_the_window_are_published_once(sim_demo: Path,
+                                                                driver: Drive) -> None:
+    """Live, several VIO samples are peeked before the first of them is handled (the node's
+    reorder window): each sample's outputs are published exactly once."""
+    from indoorloc_core import bagio
+
+    comp = fusion()
+    src = TruthFixSource({"period_s": 2.0, "sigma_m": 0.1, "yaw_sigma_deg": 2.0, "seed": 4})
+    driver([comp, src], sim_demo / "input", stop_s=30.0)
+    last = comp.state["/vio/odom"].last_ns
+    assert last is not None
+    batch = [m for m in bagio.iter_messages(sim_demo / "input", {"/vio/odom"})
+             if m.stamp_ns > last][:3]
+    outs = [o for m in batch for o in comp.peek(m.topic, m.stamp_ns, m.msg)]
+    outs += [o for m in batch for o in comp.handle(m.topic, m.stamp_ns, m.msg)]
+    for topic in ("/localization/odom", "/localization/map_to_odom"):
+        stamps = [o.msg.header.stamp for o in outs if o.topic == topic]
+        assert len(stamps) == len(batch), topic
