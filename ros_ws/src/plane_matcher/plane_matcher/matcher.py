@@ -22,8 +22,9 @@ One call of `match`:
    compared with its candidate model segments; it is an inlier of its best one when the
    angle deviation, the distance and the overlap of extents pass their gates (`_quality`);
 7. clusters are ranked by inlier count, ties broken by total quality; the best few are
-   refined by robust Gauss-Newton on all inliers (`refine`), with a covariance from the
-   residuals; refined candidates are returned best first.
+   refined by robust Gauss-Newton on all inliers (`refine`; a global search refines its
+   first clusters together, `refine_many`, with the same results), with a covariance from
+   the residuals; refined candidates are returned best first.
 
 Ambiguity (`rival`) and the use of the prior over time are decided by the caller
 (`tracker.Tracker`)."""
@@ -116,6 +117,7 @@ class Detections:
         self.dir = sg.directions(self.segs)
         self.mid = sg.midpoints(self.segs)
         self.set_reference_sigma(float(self.sigma_m.min()) if self.m else 1.0)
+        self._quarter: dict[bool, FloatArray] = {}
 
     def set_reference_sigma(self, sigma_ref_m: float) -> None:
         """Reliability weights relative to a reference noise (the fresh-plane noise):
@@ -123,6 +125,16 @@ class Detections:
         drift has blurred, counts less in the support."""
         self.sigma_ref = max(float(sigma_ref_m), 1e-6)
         self.weight = np.minimum(1.0, self.sigma_ref / np.maximum(self.sigma_m, 1e-6))
+
+    def quarter_points(self, midpoint: bool = False) -> FloatArray:
+        """(2M, 2) the points a quarter inwards from the first, then the second endpoints;
+        with `midpoint`, (3M, 2) followed by the midpoints (computed once)."""
+        if midpoint not in self._quarter:
+            q = [0.75 * self.a + 0.25 * self.mid, 0.75 * self.b + 0.25 * self.mid]
+            if midpoint:
+                q.append(self.mid)
+            self._quarter[midpoint] = np.vstack(q)
+        return self._quarter[midpoint]
 
     def subset(self, idx: IntArray) -> Detections:
         """The detections `idx` (keys kept when present)."""
@@ -197,6 +209,32 @@ def _transform_points(
     return s * (c * rx - sn * ry) + x[:, 0:1], s * (sn * rx + c * ry) + x[:, 1:2]
 
 
+def _transform_ends(
+    x: FloatArray, anchor: FloatArray, pa: FloatArray, pb: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """`_transform_points` of both endpoint arrays (the rotation computed once)."""
+    s = np.exp(x[:, 3])[:, None]
+    c, sn = np.cos(x[:, 2])[:, None], np.sin(x[:, 2])[:, None]
+    out = []
+    for pts in (pa, pb):
+        rx = (pts[:, 0] - anchor[0])[None, :]
+        ry = (pts[:, 1] - anchor[1])[None, :]
+        out += [s * (c * rx - sn * ry) + x[:, 0:1], s * (sn * rx + c * ry) + x[:, 1:2]]
+    return out[0], out[1], out[2], out[3]
+
+
+def _tolerances(
+    cfg: MatchConfig, dist_tol_m: float | None = None, angle_tol_rad: float | None = None,
+    extent_tol_m: float | None = None,
+) -> tuple[float, float, float]:
+    """(tol_d, sin tol_a, extent tol) of `_quality_rows` (the config's unless given)."""
+    tol_d = cfg.inlier_dist_tol_m if dist_tol_m is None else dist_tol_m
+    tol_a = cfg.inlier_angle_tol_rad if angle_tol_rad is None else angle_tol_rad
+    sin_tol = math.sin(min(tol_a, 0.5 * math.pi - 1e-6))
+    ext = cfg.extent_tol_m if extent_tol_m is None else extent_tol_m
+    return tol_d, sin_tol, ext
+
+
 def _quality(
     model: WallModel, cfg: MatchConfig, x1: FloatArray, y1: FloatArray, x2: FloatArray,
     y2: FloatArray, k: IntArray, dist_tol_m: float | None = None,
@@ -205,17 +243,19 @@ def _quality(
     """`_quality_rows` for model segment indices `k` (-1 = none), broadcast with the
     endpoint arrays."""
     valid = k >= 0
-    return _quality_rows(model.pack[np.where(valid, k, 0)], valid, cfg, x1, y1, x2, y2,
-                         dist_tol_m, angle_tol_rad, extent_tol_m)
+    tol_d, sin_tol, ext = _tolerances(cfg, dist_tol_m, angle_tol_rad, extent_tol_m)
+    return _quality_rows(model.pack_t[:, np.where(valid, k, 0)], valid, x1, y1, x2, y2,
+                         tol_d, sin_tol, ext, cfg.min_overlap)
 
 
 def _quality_rows(
-    pk: FloatArray, valid: BoolArray, cfg: MatchConfig, x1: FloatArray, y1: FloatArray,
-    x2: FloatArray, y2: FloatArray, dist_tol_m: float | None = None,
-    angle_tol_rad: float | None = None, extent_tol_m: float | None = None,
+    pc: FloatArray, valid: BoolArray | None, x1: FloatArray, y1: FloatArray, x2: FloatArray,
+    y2: FloatArray, tol_d: float, sin_tol: float, ext: float, min_overlap: float,
+    length_ext: FloatArray | None = None,
 ) -> tuple[FloatArray, FloatArray]:
     """Score transformed detections (endpoints p1 = (x1, y1), p2 = (x2, y2)) against model
-    rows `pk` (`WallModel.pack`, gathered; `valid` marks real ones). Returns (quality,
+    rows `pc` (`WallModel.pack_t[:, k]`, gathered: pc[i] is quantity i of the rows, one
+    contiguous array each; `valid` marks real ones, None = all). Returns (quality,
     distance). Against a model segment (unit direction u, normal n, line n . p = c, chain
     extent [s0, s0 + L] along u):
 
@@ -229,12 +269,9 @@ def _quality_rows(
     q = 0 marks a rejected pairing, so the max over candidates is the detection's best
     segment and q > 0 an inlier. The product of the two deviations is the paper's score;
     the overlap factor stops a short detection from matching the far end of a long wall
-    (the extent is the segment's chain of collinear segments, see `WallModel`)."""
-    tol_d = cfg.inlier_dist_tol_m if dist_tol_m is None else dist_tol_m
-    tol_a = cfg.inlier_angle_tol_rad if angle_tol_rad is None else angle_tol_rad
-    sin_tol = math.sin(min(tol_a, 0.5 * math.pi - 1e-6))
-    ext = cfg.extent_tol_m if extent_tol_m is None else extent_tol_m
-    nx, ny, c0, ux, uy, s0, length = (pk[..., i] for i in range(7))
+    (the extent is the segment's chain of collinear segments, see `WallModel`).
+    Tolerances: `_tolerances`; `length_ext` = L + tol when the caller has it already."""
+    nx, ny, c0, ux, uy, s0 = pc[0], pc[1], pc[2], pc[3], pc[4], pc[5]
     e1 = nx * x1 + ny * y1 - c0
     e2 = nx * x2 + ny * y2 - c0
     d = np.sqrt(0.5 * (e1 * e1 + e2 * e2))
@@ -244,11 +281,47 @@ def _quality_rows(
     t1 = ux * x1 + uy * y1 - s0
     t2 = ux * x2 + uy * y2 - s0
     lo, hi = np.minimum(t1, t2), np.maximum(t1, t2)
-    inside = np.minimum(hi, length + ext) - np.maximum(lo, -ext)
-    ov = np.clip(inside, 0.0, None) / np.maximum(hi - lo, 1e-6)
-    ok = valid & (sa < sin_tol) & (d < tol_d) & (ov >= cfg.min_overlap)
+    inside = np.minimum(hi, pc[6] + ext if length_ext is None else length_ext) - np.maximum(
+        lo, -ext)
+    ov = np.maximum(inside, 0.0) / np.maximum(hi - lo, 1e-6)
+    ok = (sa < sin_tol) & (d < tol_d) & (ov >= min_overlap)
+    if valid is not None:
+        ok &= valid
     q = np.where(ok, (1.0 - sa / sin_tol) * (1.0 - d / tol_d) * np.minimum(ov, 1.0), 0.0)
     return q, d
+
+
+def _best_rows(
+    x: FloatArray, pa: FloatArray, pb: FloatArray, model: WallModel, cfg: MatchConfig,
+    anchor: FloatArray, cand: IntArray,
+) -> tuple[FloatArray, IntArray]:
+    """Per (hypothesis, detection) the best quality (H, M) and its model segment (H, M)
+    (-1 for an outlier): the detections' endpoints `pa`, `pb` (M, 2) under hypotheses x
+    (H, 4) against candidates `cand`, (M, K) or (H, M, K). Only the valid candidates are
+    evaluated (about a third in a global search: fewer than k sample points are within
+    reach); q = 0 elsewhere, as `_quality_rows` gives for a missing one."""
+    x1, y1, x2, y2 = _transform_ends(x, anchor, pa, pb)
+    h, m = x1.shape
+    kc = cand.shape[-1]
+    k = np.broadcast_to(cand, (h, m, kc)).reshape(-1)
+    sel = np.flatnonzero(k >= 0)
+    q = np.zeros(k.size)
+    if sel.size:
+        hm = sel // kc
+        tol_d, sin_tol, ext = _tolerances(cfg)
+        q[sel] = _quality_rows(model.pack_t[:, k[sel]], None, x1.reshape(-1)[hm],
+                               y1.reshape(-1)[hm], x2.reshape(-1)[hm], y2.reshape(-1)[hm],
+                               tol_d, sin_tol, ext, cfg.min_overlap)[0]
+    best = np.argmax(q.reshape(h * m, kc), axis=1) + np.arange(h * m) * kc  # flat index
+    qbest = q[best].reshape(h, m)
+    return qbest, np.where(qbest > 0.0, k[best].reshape(h, m), -1)
+
+
+def _support(qbest: FloatArray, weight: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Per hypothesis the inlier support and the total quality of (H, M) best qualities
+    (`weight`: the detections' reliability weights)."""
+    w = weight[None, :]
+    return ((qbest > 0.0) * w).sum(axis=1), (qbest * w).sum(axis=1)
 
 
 def score(
@@ -260,17 +333,9 @@ def score(
     (H,) = sum of the inliers' reliability weights, and the total quality (H,) = sum of
     w_i q_i, and per (hypothesis, detection) the best quality (H, M) and the best model
     segment (H, M) (-1 for an outlier)."""
-    x1, y1 = _transform_points(x, anchor, dets.a)
-    x2, y2 = _transform_points(x, anchor, dets.b)
-    k = cand[None, :, :] if cand.ndim == 2 else cand
-    q, _ = _quality(model, cfg, x1[:, :, None], y1[:, :, None], x2[:, :, None],
-                    y2[:, :, None], k)
-    best = np.argmax(q, axis=2)
-    qbest = np.take_along_axis(q, best[:, :, None], axis=2)[:, :, 0]
-    kbest = np.take_along_axis(np.broadcast_to(k, q.shape), best[:, :, None], axis=2)[:, :, 0]
-    kbest = np.where(qbest > 0.0, kbest, -1)
-    w = dets.weight[None, :]
-    return ((qbest > 0.0) * w).sum(axis=1), (qbest * w).sum(axis=1), qbest, kbest
+    qbest, kbest = _best_rows(x, dets.a, dets.b, model, cfg, anchor, cand)
+    count, qsum = _support(qbest, dets.weight)
+    return count, qsum, qbest, kbest
 
 
 def distinct(x1: FloatArray, x2: FloatArray, cfg: MatchConfig) -> bool:
@@ -336,6 +401,7 @@ def _det_pairs(dets: Detections, cfg: MatchConfig, rng: np.random.Generator
 def _solve_pairs(
     dets: Detections, model: WallModel, anchor: FloatArray, d1: IntArray, d2: IntArray,
     k1: IntArray, k2: IntArray, xm: FloatArray, ls: float,
+    xd_ok: tuple[FloatArray, BoolArray] | None = None,
 ) -> tuple[FloatArray, BoolArray]:
     """Step 3: the transform of each pair of line pairs (d1 -> k1, d2 -> k2), rows aligned.
 
@@ -345,41 +411,74 @@ def _solve_pairs(
     lines alone cannot tell them apart; the extents can, in the scoring).
     Translation: the intersection X_d of the detected lines maps onto the intersection X_m
     of the model lines, T(X_d) = X_m, so c = X_m - s R(yaw) (X_d - a).
-    Returns (2Q, 4) anchored parameters and the (2Q,) mask of solvable rows."""
+    Returns (2Q, 4) anchored parameters and the (2Q,) mask of solvable rows. `xd_ok`: the
+    detected lines' intersections and their mask when the caller has them (rows aligned)."""
+    x, ok, _, _ = _solve_pairs_trig(dets, model, anchor, d1, d2, k1, k2, xm, ls, xd_ok)
+    return x, ok
+
+
+def _solve_pairs_trig(
+    dets: Detections, model: WallModel, anchor: FloatArray, d1: IntArray, d2: IntArray,
+    k1: IntArray, k2: IntArray, xm: FloatArray, ls: float,
+    xd_ok: tuple[FloatArray, BoolArray] | None = None,
+) -> tuple[FloatArray, BoolArray, FloatArray, FloatArray]:
+    """`_solve_pairs`, also returning cos and sin of the (2Q,) yaws."""
     psi1 = sg.line_angle_diff(model.angle[k1], dets.angle[d1])
     psi2 = sg.line_angle_diff(model.angle[k2], dets.angle[d2])
     yaw = psi1 + sg.line_angle_diff(psi2, psi1) / 2.0
-    xd, ok = sg.line_intersections(dets.a[d1], dets.dir[d1], dets.a[d2], dets.dir[d2])
+    if xd_ok is None:
+        xd, ok = sg.line_intersections(dets.a[d1], dets.dir[d1], dets.a[d2], dets.dir[d2])
+    else:
+        xd, ok = xd_ok
     s = math.exp(ls)
-    out = []
-    for flip in (0.0, math.pi):
+    n = yaw.shape[0]
+    out = np.empty((2 * n, 4))
+    cos_y, sin_y = np.empty(2 * n), np.empty(2 * n)
+    rx, ry = xd[:, 0] - anchor[0], xd[:, 1] - anchor[1]
+    for i, flip in enumerate((0.0, math.pi)):
         y = np.asarray(wrap_angle(yaw + flip), dtype=np.float64)
         c, sn = np.cos(y), np.sin(y)
-        rx, ry = xd[:, 0] - anchor[0], xd[:, 1] - anchor[1]
-        cx = xm[:, 0] - s * (c * rx - sn * ry)
-        cy = xm[:, 1] - s * (sn * rx + c * ry)
-        out.append(np.stack([cx, cy, y, np.full_like(y, ls)], axis=1))
-    return np.vstack(out), np.concatenate([ok, ok])
+        o = out[i * n:(i + 1) * n]
+        o[:, 0] = xm[:, 0] - s * (c * rx - sn * ry)
+        o[:, 1] = xm[:, 1] - s * (sn * rx + c * ry)
+        o[:, 2] = y
+        o[:, 3] = ls
+        cos_y[i * n:(i + 1) * n], sin_y[i * n:(i + 1) * n] = c, sn
+    return out, np.concatenate([ok, ok]), cos_y, sin_y
 
 
 def _pair_overlap_ok(
     x: FloatArray, dets: Detections, model: WallModel, cfg: MatchConfig, anchor: FloatArray,
     d1: IntArray, d2: IntArray, k1: IntArray, k2: IntArray,
+    trig: tuple[FloatArray, FloatArray] | None = None, flips: bool = False,
 ) -> BoolArray:
     """Both detections of a pair, under its own hypothesis, overlap their model segments
-    (the interval test that rejects the 180-degree flip and the far ends of long walls)."""
-    ok = np.ones(x.shape[0], dtype=bool)
+    (the interval test that rejects the 180-degree flip and the far ends of long walls):
+    `segments.overlap_fractions` of each transformed detection against its model segment,
+    with the segments' constants taken from the model (`WallModel.seg_t`).
+
+    `trig`: cos and sin of x[:, 2] when the caller has them. `flips`: x holds the Q rows of
+    `d1, d2, k1, k2` twice (both yaw solutions, as `_solve_pairs` returns them), so the
+    detections' and segments' constants are gathered once for both."""
+    s = np.exp(x[:, 3])
+    c, sn = (np.cos(x[:, 2]), np.sin(x[:, 2])) if trig is None else trig
+    tol = cfg.extent_tol_m + cfg.pair_spacing_tol_m
+    ra, rb = dets.a - anchor, dets.b - anchor
+    shape = (2, -1) if flips else (-1,)
+    s, c, sn, x0, x1 = (v.reshape(shape) for v in (s, c, sn, x[:, 0], x[:, 1]))
+    ok = np.ones(s.shape, dtype=bool)
     for d, k in ((d1, k1), (d2, k2)):
-        s = np.exp(x[:, 3])
-        c, sn = np.cos(x[:, 2]), np.sin(x[:, 2])
-        pts = []
-        for p in (dets.a[d], dets.b[d]):
-            rx, ry = p[:, 0] - anchor[0], p[:, 1] - anchor[1]
-            pts.append((s * (c * rx - sn * ry) + x[:, 0], s * (sn * rx + c * ry) + x[:, 1]))
-        seg = np.stack([pts[0][0], pts[0][1], pts[1][0], pts[1][1]], axis=1)
-        ov = sg.overlap_fractions(seg, model.segs[k], cfg.extent_tol_m + cfg.pair_spacing_tol_m)
-        ok &= ov >= cfg.min_overlap
-    return ok
+        ax, ay, ux, uy, length = model.seg_t[:, k]
+        t = []
+        for rel in (ra, rb):
+            rx, ry = rel[d, 0], rel[d, 1]
+            px = s * (c * rx - sn * ry) + x0
+            py = s * (sn * rx + c * ry) + x1
+            t.append((px - ax) * ux + (py - ay) * uy)
+        lo, hi = np.minimum(t[0], t[1]), np.maximum(t[0], t[1])
+        inside = np.minimum(hi, length + tol) - np.maximum(lo, -tol)
+        ok &= np.maximum(inside, 0.0) / np.maximum(hi - lo, 1e-6) >= cfg.min_overlap
+    return ok.reshape(-1)
 
 
 def global_hypotheses(
@@ -392,14 +491,8 @@ def global_hypotheses(
         return np.zeros((0, 4))
     delta = np.mod(dets.angle[dj] - dets.angle[di], math.pi)
     spacing = sg.segment_distances(dets.segs[di], dets.segs[dj])
-    rows_l, q_l = [], []
-    for q in range(di.size):
-        rows = model.lookup_pairs(float(delta[q]), float(spacing[q]), cfg.pair_angle_tol_rad,
-                                  cfg.pair_spacing_tol_m)
-        rows_l.append(rows)
-        q_l.append(np.full(rows.size, q, dtype=np.int64))
-    rows = np.concatenate(rows_l)
-    qq = np.concatenate(q_l)
+    rows, qq = model.lookup_pairs_many(delta, spacing, cfg.pair_angle_tol_rad,
+                                       cfg.pair_spacing_tol_m)
     if rows.size == 0:
         return np.zeros((0, 4))
     cap = 8 * cfg.max_hypotheses
@@ -408,9 +501,12 @@ def global_hypotheses(
         rows, qq = rows[pick], qq[pick]
     d1, d2 = di[qq], dj[qq]
     k1, k2 = model.pair_i[rows], model.pair_j[rows]
-    x, ok = _solve_pairs(dets, model, anchor, d1, d2, k1, k2, model.pair_x[rows], ls)
-    d1, d2, k1, k2 = (np.concatenate([v, v]) for v in (d1, d2, k1, k2))
-    ok &= _pair_overlap_ok(x, dets, model, cfg, anchor, d1, d2, k1, k2)
+    # the detected lines' intersection, once per detected pair
+    xd, ok_d = sg.line_intersections(dets.a[di], dets.dir[di], dets.a[dj], dets.dir[dj])
+    x, ok, cos_y, sin_y = _solve_pairs_trig(dets, model, anchor, d1, d2, k1, k2,
+                                            model.pair_x[rows], ls, (xd[qq], ok_d[qq]))
+    ok &= _pair_overlap_ok(x, dets, model, cfg, anchor, d1, d2, k1, k2, (cos_y, sin_y),
+                           flips=True)
     return x[ok]
 
 
@@ -521,12 +617,30 @@ def refine(
     weak information there is dropped, so information already in the prior is never
     counted twice (the prior came from earlier matches of mostly the same planes). Without
     a prior they stay unconstrained (flagged by `null_dims`)."""
+    return refine_many(np.asarray(x0, dtype=np.float64).reshape(1, 4), dets, model, cfg,
+                       anchor, [cand], prior, [votes], iterations, reassociate)[0]
+
+
+def refine_many(
+    x0s: FloatArray, dets: Detections, model: WallModel, cfg: MatchConfig, anchor: FloatArray,
+    cands: list[IntArray], prior: Prior | None = None, votes: list[int] | None = None,
+    iterations: int | None = None, reassociate: bool = True,
+) -> list[Candidate | None]:
+    """`refine` of several hypotheses x0s (C, 4) of the same detections, each with its own
+    candidates `cands[c]` (M, K_c), in lock step: the association, the residuals and the
+    weights of all of them are computed together (one pass of numpy calls instead of one
+    per hypothesis), the normal equations, their eigen-split and the step of each on its
+    own. Each hypothesis stops iterating when it would alone, and its result is the one it
+    gets alone, to the bit (the same operations on the same numbers, in the same order)."""
     f = cfg.dof
     dsc = _lever_scaling(cfg)
     outer = np.outer(dsc, dsc)
-    x = np.array(x0, dtype=np.float64).copy()
+    nc = int(x0s.shape[0])
+    xs = [np.array(x0s[c], dtype=np.float64).copy() for c in range(nc)]
     if not cfg.similarity:
-        x[3] = 0.0
+        for x in xs:
+            x[3] = 0.0
+    votes = [0] * nc if votes is None else votes
     prior_sc = None
     if prior is not None:
         try:
@@ -534,164 +648,306 @@ def refine(
         except np.linalg.LinAlgError:
             prior_sc = None
     scale_info = 1.0 / cfg.scale_prior_sigma**2 if cfg.similarity and prior is None else 0.0
-    # the candidates' model rows, gathered once
-    cols = np.nonzero((cand >= 0).any(axis=0))[0]
-    cand = cand[:, cols] if cols.size else cand[:, :1]
-    valid = cand >= 0
-    pk = model.pack[np.where(valid, cand, 0)]
+    null_thr = 1.0 / cfg.null_sigma_m**2
+    # the candidates of all hypotheses, padded to one width with -1 (a missing candidate
+    # scores 0, so the best one is unchanged); only the valid ones (often less than half:
+    # the k-nearest lists are padded with -1) are evaluated, q = 0 elsewhere as
+    # `_quality_rows` gives, with their model rows gathered once (one contiguous array per
+    # quantity)
+    m = dets.m
+    kc = max([1] + [int(c.shape[1]) for c in cands])
+    if nc == 1 and cands[0].shape[1] == kc:
+        cand_flat = np.ascontiguousarray(cands[0], dtype=np.int64).reshape(-1)
+    else:
+        cand3 = np.full((nc, m, kc), -1, dtype=np.int64)
+        for c, cd in enumerate(cands):
+            cand3[c, :, :cd.shape[1]] = cd
+        cand_flat = cand3.reshape(-1)
+    e_sel = np.flatnonzero(cand_flat >= 0)
+    e_hm = e_sel // kc
+    e_cl, e_row = e_hm // m, e_hm % m
+    hm_base = np.arange(nc * m) * kc
+    pc = model.pack_t[:, cand_flat[e_sel]]
+    tol_d, sin_tol, ext = _tolerances(cfg)
+    length_ext = pc[6] + ext
     ra = dets.a - anchor
     rb = dets.b - anchor
-    m_idx = np.arange(dets.m)
+    rax, ray, rbx, rby = ra[:, 0], ra[:, 1], rb[:, 0], rb[:, 1]
+    eax, eay, ebx, eby = rax[e_row], ray[e_row], rbx[e_row], rby[e_row]
+    # all 2M endpoints (first ends, then second ends) relative to the anchor, their noise
+    relx, rely = np.concatenate([rax, rbx]), np.concatenate([ray, rby])
+    sig_all = np.concatenate([dets.sigma_m, dets.sigma_m])
 
-    def associate(xv: FloatArray) -> tuple[IntArray, FloatArray]:
-        s_ = math.exp(xv[3])
-        c_, sn_ = s_ * math.cos(xv[2]), s_ * math.sin(xv[2])
-        x1 = (c_ * ra[:, 0] - sn_ * ra[:, 1] + xv[0])[:, None]
-        y1 = (sn_ * ra[:, 0] + c_ * ra[:, 1] + xv[1])[:, None]
-        x2 = (c_ * rb[:, 0] - sn_ * rb[:, 1] + xv[0])[:, None]
-        y2 = (sn_ * rb[:, 0] + c_ * rb[:, 1] + xv[1])[:, None]
-        q, _ = _quality_rows(pk, valid, cfg, x1, y1, x2, y2)
-        j = np.argmax(q, axis=1)
-        qb = q[m_idx, j]
-        return np.where(qb > 0.0, cand[m_idx, j], -1), qb
+    def rotations(cl: list[int]) -> list[tuple[float, float, float, float, float]]:
+        """Per hypothesis of `cl`: s, cos yaw, sin yaw, c_x, c_y."""
+        return [(math.exp(xs[c][3]), math.cos(xs[c][2]), math.sin(xs[c][2]), float(xs[c][0]),
+                 float(xs[c][1])) for c in cl]
 
-    assoc, qual = associate(x)
-    a_s = np.zeros((f, f))
-    a_tot = np.eye(f)
-    a_cov = np.zeros((f, f))
-    null_dims = f
-    chi2_red = 1.0
+    def associate() -> tuple[IntArray, FloatArray]:
+        """(C, M) best segment (-1: outlier) and its quality of every detection under each
+        hypothesis."""
+        rot = [(s_ * c_, s_ * sn_, x0_, x1_) for s_, c_, sn_, x0_, x1_ in rotations(
+            list(range(nc)))]
+        coef: list[FloatArray | float] = (list(rot[0]) if nc == 1 else
+                                          [np.array(v)[e_cl] for v in zip(*rot)])
+        ce, se, x0e, x1e = coef
+        qf = np.zeros(nc * m * kc)
+        qf[e_sel] = _quality_rows(pc, None, ce * eax - se * eay + x0e, se * eax + ce * eay + x1e,
+                                  ce * ebx - se * eby + x0e, se * ebx + ce * eby + x1e, tol_d,
+                                  sin_tol, ext, cfg.min_overlap, length_ext)[0]
+        best = np.argmax(qf.reshape(nc * m, kc), axis=1) + hm_base  # flat index of the best
+        qb = qf[best].reshape(nc, m)
+        return np.where(qb > 0.0, cand_flat[best].reshape(nc, m), -1), qb
+
+    assoc, qual = associate()
+    a_s = [np.zeros((f, f))] * nc
+    a_tot = [np.eye(f)] * nc
+    a_cov = [np.zeros((f, f))] * nc
+    null_dims = [f] * nc
+    chi2_red = [1.0] * nc
+    failed = [False] * nc
+    active = list(range(nc))
     for _ in range(cfg.refine_iterations if iterations is None else iterations):
-        inl = np.nonzero(assoc >= 0)[0]
-        if inl.size < 2:
-            return None
-        kk = np.concatenate([assoc[inl], assoc[inl]])
-        rel = np.vstack([ra[inl], rb[inl]])  # (2n, 2) endpoints relative to the anchor
-        sig = np.concatenate([dets.sigma_m[inl], dets.sigma_m[inl]])
-        s = math.exp(x[3])
-        c, sn = math.cos(x[2]), math.sin(x[2])
-        vx, vy = s * (c * rel[:, 0] - sn * rel[:, 1]), s * (sn * rel[:, 0] + c * rel[:, 1])
-        rows = model.pack[kk]
-        nx, ny = rows[:, 0], rows[:, 1]
-        r = nx * (vx + x[0]) + ny * (vy + x[1]) - rows[:, 2]
-        jac = np.stack([nx, ny, ny * vx - nx * vy, nx * vx + ny * vy], axis=1)[:, :f]
-        in_cov = np.ones(r.size, dtype=bool)
-        if cfg.extent_constraints:
-            r_e, j_e, s_e, two_sided = _extent_residuals(x, vx, vy, rows, inl.size, sig, cfg)
-            if r_e.size:
-                r, jac, sig = np.concatenate([r, r_e]), np.vstack([jac, j_e]), np.concatenate(
-                    [sig, s_e])
-                in_cov = np.concatenate([in_cov, two_sided])
-        z = np.abs(r) / sig
-        w = np.where(z <= cfg.huber_k, 1.0, cfg.huber_k / np.maximum(z, 1e-12)) / sig**2
-        chi2_red = float(np.sum(w * r * r)) / max(1, r.size - f)
-        kappa = max(1.0, chi2_red)
-        jw = jac.T * (w / kappa)
-        a_sc = (jw @ jac) / outer  # lever-scaled A
-        g_sc = (jw @ r) / dsc
-        # the information the covariance keeps: a one-sided extent bound (a detection whose
-        # end reaches its wall's end) holds the estimate, but only on one side; counted as a
-        # measurement it would claim a certainty it does not give (a short detection in a
-        # long niche can slide until its end stops it). Only a detection bounded at both
-        # ends (spanning its wall) informs the covariance along it.
-        a_cov = (jw[:, in_cov] @ jac[in_cov]) / outer
-        if scale_info:
-            a_sc[3, 3] += scale_info / outer[3, 3]
-            a_cov[3, 3] += scale_info / outer[3, 3]
-            g_sc[3] += scale_info * x[3] / dsc[3]
-        # eigen-split into constrained / unconstrained directions
-        lam, vec = np.linalg.eigh(a_sc)
-        strong = lam >= 1.0 / cfg.null_sigma_m**2
-        vs = vec[:, strong]
-        null_dims = f - int(strong.sum())
-        a_s = (vs * lam[strong]) @ vs.T
-        rhs = vs @ (vs.T @ g_sc)
-        a_tot = a_s.copy()
-        if null_dims:
-            vn = vec[:, ~strong]
-            pn = vn @ vn.T
-            if prior_sc is not None and prior is not None:
-                pi_n = pn @ prior_sc @ pn
-                dxp = (x - prior.x)[:f].copy()
-                dxp[2] = float(wrap_angle(float(dxp[2])))
-                a_tot += pi_n
-                rhs = rhs + pi_n @ (dxp * dsc)
-            a_tot += pn / UNCONSTRAINED_VAR
-        step = np.linalg.solve(a_tot, rhs) / dsc
-        x[:f] -= step
-        x[2] = float(wrap_angle(float(x[2])))
-        small = bool(np.all(np.abs(step * dsc) < 1e-4))
-        if not reassociate:  # the association stays; only the final one is recomputed
-            if small:
-                break
-            continue
-        new_assoc, qual = associate(x)
-        converged = small and bool(np.array_equal(new_assoc, assoc))
-        assoc = new_assoc
-        if converged:
+        n_all = (assoc >= 0).sum(axis=1)
+        for c in active:
+            if n_all[c] < 2:
+                failed[c] = True
+        active = [c for c in active if not failed[c]]
+        if not active:
             break
+        res = _residuals_many(active, assoc, rotations(active), relx, rely, sig_all, model,
+                              cfg)
+        small_l = []
+        for a, c in enumerate(active):
+            r, jac, w, wrr, in_cov = res[a]
+            x = xs[c]
+            chi2_red[c] = float(np.sum(wrr)) / max(1, r.size - f)
+            kappa = max(1.0, chi2_red[c])
+            jw = jac.T * (w / kappa)
+            a_sc = (jw @ jac) / outer  # lever-scaled A
+            g_sc = (jw @ r) / dsc
+            # the information the covariance keeps: a one-sided extent bound (a detection
+            # whose end reaches its wall's end) holds the estimate, but only on one side;
+            # counted as a measurement it would claim a certainty it does not give (a short
+            # detection in a long niche can slide until its end stops it). Only a detection
+            # bounded at both ends (spanning its wall) informs the covariance along it.
+            a_cov[c] = (jw[:, in_cov] @ jac[in_cov]) / outer
+            if scale_info:
+                a_sc[3, 3] += scale_info / outer[3, 3]
+                a_cov[c][3, 3] += scale_info / outer[3, 3]
+                g_sc[3] += scale_info * x[3] / dsc[3]
+            # eigen-split into constrained / unconstrained directions
+            lam, vec = np.linalg.eigh(a_sc)
+            strong = lam >= null_thr
+            vs = vec[:, strong]
+            null_dims[c] = f - int(np.count_nonzero(strong))
+            a_s[c] = (vs * lam[strong]) @ vs.T
+            rhs = vs @ (vs.T @ g_sc)
+            a_tot[c] = a_s[c].copy()
+            if null_dims[c]:
+                vn = vec[:, ~strong]
+                pn = vn @ vn.T
+                if prior_sc is not None and prior is not None:
+                    pi_n = pn @ prior_sc @ pn
+                    dxp = (x - prior.x)[:f].copy()
+                    dxp[2] = float(wrap_angle(float(dxp[2])))
+                    a_tot[c] += pi_n
+                    rhs = rhs + pi_n @ (dxp * dsc)
+                a_tot[c] += pn / UNCONSTRAINED_VAR
+            step = np.linalg.solve(a_tot[c], rhs) / dsc
+            x[:f] -= step
+            x[2] = float(wrap_angle(float(x[2])))
+            small_l.append(all(abs(v) < 1e-4 for v in (step * dsc).tolist()))
+        if not reassociate:  # the association stays; only the final one is recomputed
+            active = [c for c, small in zip(active, small_l) if not small]
+            continue
+        new_assoc, new_qual = associate()
+        still = []
+        for c, small in zip(active, small_l):
+            converged = small and bool(np.array_equal(new_assoc[c], assoc[c]))
+            assoc[c], qual[c] = new_assoc[c], new_qual[c]
+            if not converged:
+                still.append(c)
+        active = still
     if not reassociate:
-        assoc, qual = associate(x)
-    inl_mask = assoc >= 0
-    if int(inl_mask.sum()) < 2:
-        return None
-    cov = np.zeros((4, 4))
-    cov_b = np.zeros((4, 4))
-    cov_f = np.zeros((4, 4))
+        assoc, qual = associate()
     inv_d = np.diag(1.0 / dsc)
-    cov[:f, :f] = inv_d @ np.linalg.inv(a_tot) @ inv_d
-    lam, vec = np.linalg.eigh(a_s)
-    lam_b = np.where(lam >= 1.0 / cfg.null_sigma_m**2, lam, 1.0 / UNCONSTRAINED_VAR)
-    cov_b[:f, :f] = inv_d @ ((vec / lam_b) @ vec.T) @ inv_d
-    # the published covariance: the same split on the information it keeps
-    lam, vec = np.linalg.eigh(a_cov)
-    strong = lam >= 1.0 / cfg.null_sigma_m**2
-    a_post = (vec[:, strong] * lam[strong]) @ vec[:, strong].T
-    if not strong.all():
-        pn = vec[:, ~strong] @ vec[:, ~strong].T
-        if prior_sc is not None:
-            a_post += pn @ prior_sc @ pn
-        a_post += pn / UNCONSTRAINED_VAR
-    cov_f[:f, :f] = inv_d @ np.linalg.inv(a_post) @ inv_d
-    if not cfg.similarity:
-        cov[3, 3] = cov_b[3, 3] = cov_f[3, 3] = 1e-12
     fresh = dets.weight >= FRESH_WEIGHT
-    return Candidate(x, cov, cov_b, int(inl_mask.sum()), float((qual * dets.weight).sum()),
-                     assoc, float(dets.weight[inl_mask].sum()), null_dims, float(chi2_red),
-                     votes, int(fresh.sum()), int((fresh & inl_mask).sum()), cov_f)
+    out: list[Candidate | None] = []
+    for c in range(nc):
+        inl_mask = assoc[c] >= 0
+        n_inl = int(np.count_nonzero(inl_mask))
+        if failed[c] or n_inl < 2:
+            out.append(None)
+            continue
+        cov = np.zeros((4, 4))
+        cov_b = np.zeros((4, 4))
+        cov_f = np.zeros((4, 4))
+        cov[:f, :f] = inv_d @ np.linalg.inv(a_tot[c]) @ inv_d
+        lam, vec = np.linalg.eigh(a_s[c])
+        lam_b = np.where(lam >= null_thr, lam, 1.0 / UNCONSTRAINED_VAR)
+        cov_b[:f, :f] = inv_d @ ((vec / lam_b) @ vec.T) @ inv_d
+        # the published covariance: the same split on the information it keeps
+        lam, vec = np.linalg.eigh(a_cov[c])
+        strong = lam >= null_thr
+        a_post = (vec[:, strong] * lam[strong]) @ vec[:, strong].T
+        if not strong.all():
+            pn = vec[:, ~strong] @ vec[:, ~strong].T
+            if prior_sc is not None:
+                a_post += pn @ prior_sc @ pn
+            a_post += pn / UNCONSTRAINED_VAR
+        cov_f[:f, :f] = inv_d @ np.linalg.inv(a_post) @ inv_d
+        if not cfg.similarity:
+            cov[3, 3] = cov_b[3, 3] = cov_f[3, 3] = 1e-12
+        out.append(Candidate(xs[c], cov, cov_b, n_inl, float((qual[c] * dets.weight).sum()),
+                             assoc[c].copy(), float(dets.weight[inl_mask].sum()), null_dims[c],
+                             float(chi2_red[c]), int(votes[c]), int(fresh.sum()),
+                             int((fresh & inl_mask).sum()), cov_f))
+    return out
+
+
+def _residuals_many(
+    active: list[int], assoc: IntArray, rot: list[tuple[float, float, float, float, float]],
+    relx: FloatArray, rely: FloatArray, sig_all: FloatArray, model: WallModel,
+    cfg: MatchConfig,
+) -> list[tuple[FloatArray, FloatArray, FloatArray, FloatArray, BoolArray]]:
+    """The Gauss-Newton rows of the hypotheses `active` (their associations `assoc[c]`,
+    rotations `rot` = (s, cos, sin, c_x, c_y) per hypothesis), computed together. Per
+    hypothesis (r, J, w, w r^2, kept in the covariance), its rows in `refine`'s order: its
+    n inliers' first endpoints, their second endpoints against their model lines, then the
+    extent residuals (`_extent_residuals`) of the lower ends, then of the upper ends. J is
+    C-contiguous, or the first columns of an (N, 4) array when there is no extent residual
+    (the layouts `refine` had)."""
+    f = cfg.dof
+    m = assoc.shape[1]
+    na = len(active)
+    if na == 1:
+        det = np.flatnonzero(assoc[active[0]] >= 0)
+        seg = assoc[active[0]][det]
+    else:
+        cl, det = np.nonzero(assoc[active] >= 0)  # the inliers, hypothesis after hypothesis
+        seg = assoc[active][cl, det]
+    n1 = det.size
+    # work layout: the n1 first endpoints, then the n1 second endpoints
+    ends = np.concatenate([det, det + m])
+    rows = model.pack_t[:, np.concatenate([seg, seg])]
+    if na == 1:
+        s, c, sn, x0, x1 = rot[0]
+        vx, vy, px, py = _endpoints(relx[ends], rely[ends], s, c, sn, x0, x1)
+    else:
+        clw = np.concatenate([cl, cl])
+        rot_a = [np.array(v)[clw] for v in zip(*rot)]
+        vx, vy, px, py = _endpoints(relx[ends], rely[ends], *rot_a)
+    r_line = rows[0] * px + rows[1] * py - rows[2]
+    sig_w = sig_all[ends]
+    if cfg.extent_constraints:
+        e_rows, r_e, two_sided, n_lo = _extent_residuals(px, py, rows, n1, cfg)
+    else:
+        e_rows, r_e, two_sided = np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0, bool)
+        n_lo = 0
+    # a line row's Jacobian has the normal n, an extent row's the direction u of the row
+    # of its endpoint
+    if na == 1:  # the rows are in refine's order already
+        nt = 2 * n1 + int(e_rows.size)
+        first, tot, n_ext = [0], [nt], [int(e_rows.size)]
+        r = np.concatenate([r_line, r_e])
+        ax = np.concatenate([rows[0], rows[3, e_rows]])
+        ay = np.concatenate([rows[1], rows[4, e_rows]])
+        vxa, vya = np.concatenate([vx, vx[e_rows]]), np.concatenate([vy, vy[e_rows]])
+        sig = np.concatenate([sig_w, np.hypot(cfg.extent_noise_m, sig_w[e_rows])])
+        in_cov = np.concatenate([np.ones(2 * n1, dtype=bool), two_sided])
+    else:  # each row to its place in its hypothesis' rows
+        n_c = np.bincount(cl, minlength=na)
+        pos = np.arange(n1) - (np.cumsum(n_c) - n_c)[cl]  # rank of an inlier in its hypothesis
+        lo_cl, hi_cl = clw[e_rows[:n_lo]], clw[e_rows[n_lo:]]
+        nlo_c = np.bincount(lo_cl, minlength=na)
+        nhi_c = np.bincount(hi_cl, minlength=na)
+        tot_a = 2 * n_c + nlo_c + nhi_c
+        first_a = np.cumsum(tot_a) - tot_a
+        dst_line = np.concatenate([first_a[cl] + pos, first_a[cl] + n_c[cl] + pos])
+        lo_rank = np.arange(lo_cl.size) - (np.cumsum(nlo_c) - nlo_c)[lo_cl]
+        hi_rank = np.arange(hi_cl.size) - (np.cumsum(nhi_c) - nhi_c)[hi_cl]
+        dst_ext = np.concatenate([first_a[lo_cl] + 2 * n_c[lo_cl] + lo_rank,
+                                  first_a[hi_cl] + 2 * n_c[hi_cl] + nlo_c[hi_cl] + hi_rank])
+        nt = int(tot_a.sum())
+        first, tot, n_ext = first_a.tolist(), tot_a.tolist(), (nlo_c + nhi_c).tolist()
+        src = np.empty(nt, dtype=np.int64)  # the endpoint (work row) of every row
+        src[dst_line] = np.arange(2 * n1)
+        src[dst_ext] = e_rows
+        r = np.empty(nt)
+        r[dst_line] = r_line
+        r[dst_ext] = r_e
+        is_ext = np.zeros(nt, dtype=bool)
+        is_ext[dst_ext] = True
+        in_cov = np.ones(nt, dtype=bool)
+        in_cov[dst_ext] = two_sided
+        ax = np.where(is_ext, rows[3, src], rows[0, src])
+        ay = np.where(is_ext, rows[4, src], rows[1, src])
+        vxa, vya = vx[src], vy[src]
+        sig_l = sig_w[src]
+        sig = np.where(is_ext, np.hypot(cfg.extent_noise_m, sig_l), sig_l)
+    jac = np.empty((nt, f))
+    jac[:, 0] = ax
+    jac[:, 1] = ay
+    jac[:, 2] = ay * vxa - ax * vya
+    if f > 3:
+        jac[:, 3] = ax * vxa + ay * vya
+    z = np.abs(r) / sig
+    w = np.where(z <= cfg.huber_k, 1.0, cfg.huber_k / np.maximum(z, 1e-12)) / sig**2
+    wrr = w * r * r
+    if na == 1 and n_ext[0]:
+        return [(r, jac, w, wrr, in_cov)]
+    out = []
+    for a in range(na):
+        sl = slice(first[a], first[a] + tot[a])
+        j_a = jac[sl]
+        if n_ext[a] == 0:
+            buf = np.empty((tot[a], 4))
+            buf[:, :f] = j_a
+            j_a = buf[:, :f]
+        out.append((r[sl], j_a, w[sl], wrr[sl], in_cov[sl]))
+    return out
+
+
+def _endpoints(
+    rx: FloatArray, ry: FloatArray, s: FloatArray | float, c: FloatArray | float,
+    sn: FloatArray | float, x0: FloatArray | float, x1: FloatArray | float,
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """v = e^ls R(yaw) (p - a) of endpoints relative to the anchor, and T(p) = v + c."""
+    vx, vy = s * (c * rx - sn * ry), s * (sn * rx + c * ry)
+    return vx, vy, vx + x0, vy + x1
 
 
 def _extent_residuals(
-    x: FloatArray, vx: FloatArray, vy: FloatArray, pk: FloatArray, n: int, sig: FloatArray,
-    cfg: MatchConfig,
-) -> tuple[FloatArray, FloatArray, FloatArray, BoolArray]:
+    px: FloatArray, py: FloatArray, rows: FloatArray, n: int, cfg: MatchConfig,
+) -> tuple[IntArray, FloatArray, BoolArray, int]:
     """One-sided extent residuals: a detection lies within its wall's chain. With
     t_i = u . T(p_i) - (u . a + chain_lo) the endpoints' positions along the chain of
     length L_c, the residuals are min(0, min t_i) and max(0, max t_i - L_c), kept where an
     end is beyond its bound or within extent_noise of it (left out deeper inside);
     dt/dc = u, dt/dyaw = u . (J v) = u_y v_x - u_x v_y, dt/dls = u . v.
     Sigma: hypot(extent_noise, the detection's sigma).
-    `vx, vy, pk, sig` hold the n first endpoints, then the n second endpoints (`pk`: their
-    model rows, `WallModel.pack`). The fourth result marks the rows of detections bounded
-    at both ends (they span their chain)."""
-    f = cfg.dof
-    ux, uy, s0, lc = pk[:, 3], pk[:, 4], pk[:, 5], pk[:, 6]
-    t = ux * (vx + x[0]) + uy * (vy + x[1]) - s0
+    `px, py` hold the transformed endpoints T(p), the n first endpoints, then the n second
+    endpoints; `rows` their model rows (`WallModel.pack_t` gathered, quantities first).
+    Returns the endpoint row of each residual (its Jacobian row is that of the line
+    residual with u for n), the residuals (the lower ends', then the upper ends'), a mask
+    of the rows of detections bounded at both ends (they span their chain) and the number
+    of lower-end residuals."""
+    ux, uy, s0, lc = rows[3], rows[4], rows[5], rows[6]
+    t = ux * px + uy * py - s0
     t1, t2 = t[:n], t[n:]
     first_lo = t1 <= t2
-    lo_i = np.where(first_lo, np.arange(n), np.arange(n) + n)  # row of the lower endpoint
-    hi_i = np.where(first_lo, np.arange(n) + n, np.arange(n))
+    ar = np.arange(n)
+    lo_i = np.where(first_lo, ar, ar + n)  # row of the lower endpoint
+    hi_i = np.where(first_lo, ar + n, ar)
     # active set: beyond the bound, or within extent_noise of it (residual 0 there, but its
     # information counts: a detection that reaches its wall's end pins the position along)
     e_lo, e_hi = t[lo_i], t[hi_i] - lc[hi_i]
     act_lo, act_hi = e_lo < cfg.extent_noise_m, e_hi > -cfg.extent_noise_m
-    rows = np.concatenate([lo_i[act_lo], hi_i[act_hi]])
+    ends = np.concatenate([lo_i[act_lo], hi_i[act_hi]])
     r = np.concatenate([np.minimum(e_lo[act_lo], 0.0), np.maximum(e_hi[act_hi], 0.0)])
     both = act_lo & act_hi
-    two_sided = np.concatenate([both[act_lo], both[act_hi]])
-    ux, uy, vxx, vyy = ux[rows], uy[rows], vx[rows], vy[rows]
-    jac = np.stack([ux, uy, uy * vxx - ux * vyy, ux * vxx + uy * vyy], axis=1)[:, :f]
-    return r, jac, np.hypot(cfg.extent_noise_m, sig[rows]), two_sided
+    return ends, r, np.concatenate([both[act_lo], both[act_hi]]), int(np.count_nonzero(act_lo))
 
 
 # --------------------------------------------------------------------------- one match
@@ -742,23 +998,44 @@ def match(
     if mode == "local":
         cand: IntArray = cand_shared
         count, qsum, _, _ = score(reps, dets, model, cfg, anchor, cand)
+    elif reps.shape[0] > cfg.preempt_keep and dets.m > cfg.preempt_dets:
+        # preemptive scoring: every cluster on the most informative detections first,
+        # the best `preempt_keep` of them on all. A detection's candidates and best quality
+        # under a hypothesis do not depend on the other detections, so the kept clusters'
+        # ones on the first detections are those of the first pass: only the other
+        # detections are looked up and scored again.
+        w = dets.length / dets.sigma_m
+        first = np.zeros(dets.m, dtype=bool)
+        first[np.argsort(-w, kind="stable")[: cfg.preempt_dets]] = True
+        sub, rest = np.flatnonzero(first), np.flatnonzero(~first)
+        cand_sub = global_candidates(reps, dets, model, cfg, anchor, dets.mid[sub])
+        qb_sub, _ = _best_rows(reps, dets.a[sub], dets.b[sub], model, cfg, anchor, cand_sub)
+        count, qsum = _support(qb_sub, dets.weight[sub])
+        keep = np.lexsort((-votes, -qsum, -count))[: cfg.preempt_keep]
+        reps, votes = reps[keep], votes[keep]
+        cand = np.empty((keep.size, dets.m, cand_sub.shape[2]), dtype=np.int64)
+        cand[:, sub] = cand_sub[keep]
+        cand[:, rest] = global_candidates(reps, dets, model, cfg, anchor, dets.mid[rest])
+        qbest = np.empty((keep.size, dets.m))
+        qbest[:, sub] = qb_sub[keep]
+        qbest[:, rest] = _best_rows(reps, dets.a[rest], dets.b[rest], model, cfg, anchor,
+                                    cand[:, rest])[0]
+        count, qsum = _support(qbest, dets.weight)
     else:
-        if reps.shape[0] > cfg.preempt_keep and dets.m > cfg.preempt_dets:
-            # preemptive scoring: every cluster on the most informative detections first,
-            # the best `preempt_keep` of them on all
-            w = dets.length / dets.sigma_m
-            sub = dets.subset(np.sort(np.argsort(-w, kind="stable")[: cfg.preempt_dets]))
-            count, qsum, _, _ = score(reps, sub, model, cfg, anchor,
-                                      global_candidates(reps, sub, model, cfg, anchor))
-            keep = np.lexsort((-votes, -qsum, -count))[: cfg.preempt_keep]
-            reps, votes = reps[keep], votes[keep]
         cand = global_candidates(reps, dets, model, cfg, anchor)
         count, qsum, _, _ = score(reps, dets, model, cfg, anchor, cand)
     order = np.lexsort((-votes, -qsum, -count))
     refined: list[Candidate] = []
     tried = 0
     top = cfg.refine_top if mode == "local" else cfg.refine_top_global
-    for h in order:
+    # global: the first clusters are refined in one batch (`refine_many`): those this loop
+    # will most likely refine (not covered by a cluster before them in the batch), refined
+    # ahead; each result is that of its cluster alone, so the loop's decisions are
+    # unchanged. Where the guess fails (refined candidates that cover clusters the batch
+    # held: repetitive buildings), the loop goes on one cluster at a time, so it never
+    # does much more work than without the batch.
+    ahead: dict[int, Candidate | None] = {}
+    for i_h, h in enumerate(order):
         if tried >= top or count[h] <= 0.0:
             break
         if mode == "local" and refined and qsum[h] < cfg.refine_min_ratio * refined[0].quality:
@@ -766,10 +1043,26 @@ def match(
         if any(not distinct(reps[h], c.x, cfg) for c in refined):
             continue  # a refined candidate already covers this cluster
         tried += 1
-        c_h = cand if cand.ndim == 2 else cand[h]
-        if mode == "global":  # candidates near the refined pose, not only the hypothesis'
-            c_h = _merge_candidates(c_h, dets, model, cfg, anchor, reps[h])
-        cnd = refine(reps[h], dets, model, cfg, anchor, c_h, prior, int(votes[h]))
+        if mode == "global":
+            if int(h) not in ahead:
+                size = top - tried + 1 if not ahead else 1  # h and the clusters after it
+                batch: list[int] = []
+                for g in order[i_h:]:
+                    if len(batch) >= size or count[g] <= 0.0:
+                        break
+                    if int(g) in ahead or any(not distinct(reps[g], c.x, cfg) for c in refined) \
+                            or any(not distinct(reps[g], reps[b], cfg) for b in batch):
+                        continue
+                    batch.append(int(g))
+                # candidates near the refined pose, not only the hypothesis'
+                c_b = _merge_candidates_many([cand[g] for g in batch], dets, model, cfg,
+                                             anchor, reps[batch])
+                ahead.update(zip(batch, refine_many(reps[batch], dets, model, cfg, anchor,
+                                                    c_b, prior, [int(votes[g]) for g in batch])))
+            cnd = ahead[int(h)]
+        else:
+            cnd = refine(reps[h], dets, model, cfg, anchor, cand if cand.ndim == 2 else cand[h],
+                         prior, int(votes[h]))
         if cnd is None:
             continue
         if any(not distinct(cnd.x, c.x, cfg) for c in refined):
@@ -780,14 +1073,17 @@ def match(
 
 
 def global_candidates(
-    reps: FloatArray, dets: Detections, model: WallModel, cfg: MatchConfig, anchor: FloatArray
+    reps: FloatArray, dets: Detections, model: WallModel, cfg: MatchConfig, anchor: FloatArray,
+    mid: FloatArray | None = None,
 ) -> IntArray:
     """(H, M, knn) candidate model segments of each detection under each hypothesis: the
-    owners of the sample points nearest to its transformed midpoint."""
-    x1, y1 = _transform_points(reps, anchor, dets.mid)
+    owners of the sample points nearest to its transformed midpoint (`mid`: the midpoints
+    of some of the detections only, (M', 2); then (H, M', knn))."""
+    mid = dets.mid if mid is None else mid
+    x1, y1 = _transform_points(reps, anchor, mid)
     pts = np.stack([x1, y1], axis=2).reshape(-1, 2)
     reach = cfg.inlier_dist_tol_m + cfg.extent_tol_m
-    return model.nearest(pts, cfg.knn, reach).reshape(reps.shape[0], dets.m, -1)
+    return model.nearest(pts, cfg.knn, reach).reshape(reps.shape[0], mid.shape[0], -1)
 
 
 def _merge_candidates(
@@ -797,12 +1093,24 @@ def _merge_candidates(
     """Candidates for refining hypothesis `x`: `c_h` plus the k-nearest segments of points
     a quarter inwards from each detection's endpoints (a long detection's wall may be
     nearest there) and, with `midpoint`, of its midpoint; one (M, K) array."""
-    q = [0.75 * dets.a + 0.25 * dets.mid, 0.75 * dets.b + 0.25 * dets.mid]
-    if midpoint:
-        q.append(dets.mid)
-    xx, yy = _transform_points(x[None, :], anchor, np.vstack(q))
+    return _merge_candidates_many([c_h], dets, model, cfg, anchor, x[None, :], midpoint,
+                                  knn)[0]
+
+
+def _merge_candidates_many(
+    c_hs: list[IntArray], dets: Detections, model: WallModel, cfg: MatchConfig,
+    anchor: FloatArray, xs: FloatArray, midpoint: bool = False, knn: int | None = None,
+) -> list[IntArray]:
+    """`_merge_candidates` of several hypotheses xs (H, 4) at once (one look-up)."""
+    qp = dets.quarter_points(midpoint)
+    xx, yy = _transform_points(xs, anchor, qp)
     reach = cfg.inlier_dist_tol_m + cfg.extent_tol_m
-    near = model.nearest(np.stack([xx[0], yy[0]], axis=1), cfg.knn if knn is None else knn,
-                         reach)
-    extra = [near[i * dets.m:(i + 1) * dets.m] for i in range(len(q))]
-    return np.concatenate([c_h, *extra], axis=1)
+    near = model.nearest(np.stack([xx, yy], axis=2).reshape(-1, 2),
+                         cfg.knn if knn is None else knn, reach)
+    n_q, m = qp.shape[0], dets.m
+    out = []
+    for i, c_h in enumerate(c_hs):
+        nh = near[i * n_q:(i + 1) * n_q]
+        out.append(np.concatenate([c_h, *(nh[j * m:(j + 1) * m] for j in range(n_q // m))],
+                                  axis=1))
+    return out

@@ -84,6 +84,7 @@ class WallModel:
         f = (np.arange(int(k.sum())) - np.repeat(start, k)) / np.repeat(k - 1, k)
         self.sample_xy = self.a[seg_id] + f[:, None] * (self.b - self.a)[seg_id]
         self.sample_seg = seg_id
+        self._sample_seg_pad = np.append(seg_id, -1).astype(np.int64)
         self.tree = cKDTree(self.sample_xy)
         lo = np.minimum(self.a, self.b).min(axis=0)
         hi = np.maximum(self.a, self.b).max(axis=0)
@@ -105,11 +106,9 @@ class WallModel:
         _, idx = self.tree.query(
             p, k=kk, distance_upper_bound=float(max_dist_m) + 0.5 * self.config.index_step_m
         )
+        # a missing neighbour has index n_samples: the padded table maps it to -1
         idx = np.asarray(idx, dtype=np.int64).reshape(p.shape[0], kk)
-        seg = np.full(idx.shape, -1, dtype=np.int64)
-        ok = idx < self.sample_seg.shape[0]
-        seg[ok] = self.sample_seg[idx[ok]]
-        return seg
+        return np.asarray(self._sample_seg_pad[idx], dtype=np.int64)
 
     # ----------------------------------------------------------------- chains
     def _build_chains(self) -> None:
@@ -169,6 +168,12 @@ class WallModel:
             self.normal, self.offset, self.dir, self.along0 + self.chain_lo,
             self.chain_hi - self.chain_lo, self.along0,
         ])
+        # the same, one contiguous row per quantity: `pack_t[:, k]` gathers every quantity of
+        # the segments k as contiguous arrays (the matcher's hot loops)
+        self.pack_t = np.ascontiguousarray(self.pack.T)
+        # (a_x, a_y, u_x, u_y, L) of each segment itself (not its chain), same layout: the
+        # pair overlap test of the global search
+        self.seg_t = np.ascontiguousarray(np.column_stack([self.a, self.dir, self.length]).T)
 
     # ----------------------------------------------------------------- pair table
     def _build_pair_table(self) -> None:
@@ -224,13 +229,32 @@ class WallModel:
         """Table rows whose angle difference is within `angle_tol_rad` of `delta_rad` and
         whose spacing range [d_min - tol, d_max + tol] contains `spacing_m` (a detected
         pair sees parts of the model segments, so its spacing lies in that range)."""
-        lo, hi = np.searchsorted(
-            self.pair_delta, [delta_rad - angle_tol_rad, delta_rad + angle_tol_rad]
-        )
-        rows = np.arange(lo, hi, dtype=np.int64)
-        if rows.size:
-            keep = (self.pair_dmin[rows] - spacing_tol_m <= spacing_m) & (
-                spacing_m <= self.pair_dmax[rows] + spacing_tol_m
-            )
-            rows = rows[keep]
+        rows, _ = self.lookup_pairs_many(np.array([delta_rad]), np.array([spacing_m]),
+                                         angle_tol_rad, spacing_tol_m)
         return rows
+
+    def lookup_pairs_many(
+        self, delta_rad: FloatArray, spacing_m: FloatArray, angle_tol_rad: float,
+        spacing_tol_m: float,
+    ) -> tuple[IntArray, IntArray]:
+        """`lookup_pairs` of Q detected pairs at once: the table rows of every pair, pair
+        after pair (each in `lookup_pairs`'s order), and the pair q each row is for."""
+        delta = np.asarray(delta_rad, dtype=np.float64).reshape(-1)
+        spacing = np.asarray(spacing_m, dtype=np.float64).reshape(-1)
+        lo = np.searchsorted(self.pair_delta, delta - angle_tol_rad).tolist()
+        hi = np.searchsorted(self.pair_delta, delta + angle_tol_rad).tolist()
+        rows_l, q_l = [], []
+        for q in range(delta.size):  # each pair's rows are one slice of the sorted table
+            a, b = lo[q], hi[q]
+            if b <= a:
+                continue
+            sp = float(spacing[q])
+            keep = (self.pair_dmin[a:b] - spacing_tol_m <= sp) & (
+                sp <= self.pair_dmax[a:b] + spacing_tol_m)
+            rows = a + np.flatnonzero(keep)
+            rows_l.append(rows)
+            q_l.append(np.full(rows.size, q, dtype=np.int64))
+        if not rows_l:
+            return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+        return (np.concatenate(rows_l).astype(np.int64, copy=False),
+                np.concatenate(q_l))
