@@ -737,23 +737,14 @@ def refine_many(
                 a_cov[c][3, 3] += scale_info / outer[3, 3]
                 g_sc[3] += scale_info * x[3] / dsc[3]
             # eigen-split into constrained / unconstrained directions
-            lam, vec = np.linalg.eigh(a_sc)
-            strong = lam >= null_thr
-            vs = vec[:, strong]
+            vec, strong, a_s[c], pi_n, a_tot[c] = _split_information(a_sc, prior_sc, null_thr)
             null_dims[c] = f - int(np.count_nonzero(strong))
-            a_s[c] = (vs * lam[strong]) @ vs.T
+            vs = vec[:, strong]
             rhs = vs @ (vs.T @ g_sc)
-            a_tot[c] = a_s[c].copy()
-            if null_dims[c]:
-                vn = vec[:, ~strong]
-                pn = vn @ vn.T
-                if prior_sc is not None and prior is not None:
-                    pi_n = pn @ prior_sc @ pn
-                    dxp = (x - prior.x)[:f].copy()
-                    dxp[2] = float(wrap_angle(float(dxp[2])))
-                    a_tot[c] += pi_n
-                    rhs = rhs + pi_n @ (dxp * dsc)
-                a_tot[c] += pn / UNCONSTRAINED_VAR
+            if pi_n is not None and prior is not None:
+                dxp = (x - prior.x)[:f].copy()
+                dxp[2] = float(wrap_angle(float(dxp[2])))
+                rhs = rhs + pi_n @ (dxp * dsc)
             step = np.linalg.solve(a_tot[c], rhs) / dsc
             x[:f] -= step
             x[2] = float(wrap_angle(float(x[2])))
@@ -788,14 +779,7 @@ def refine_many(
         lam_b = np.where(lam >= null_thr, lam, 1.0 / UNCONSTRAINED_VAR)
         cov_b[:f, :f] = inv_d @ ((vec / lam_b) @ vec.T) @ inv_d
         # the published covariance: the same split on the information it keeps
-        lam, vec = np.linalg.eigh(a_cov[c])
-        strong = lam >= null_thr
-        a_post = (vec[:, strong] * lam[strong]) @ vec[:, strong].T
-        if not strong.all():
-            pn = vec[:, ~strong] @ vec[:, ~strong].T
-            if prior_sc is not None:
-                a_post += pn @ prior_sc @ pn
-            a_post += pn / UNCONSTRAINED_VAR
+        a_post = _split_information(a_cov[c], prior_sc, null_thr)[4]
         cov_f[:f, :f] = inv_d @ np.linalg.inv(a_post) @ inv_d
         if not cfg.similarity:
             cov[3, 3] = cov_b[3, 3] = cov_f[3, 3] = 1e-12
@@ -804,6 +788,29 @@ def refine_many(
                              float(chi2_red[c]), int(votes[c]), int(fresh.sum()),
                              int((fresh & inl_mask).sum()), cov_f))
     return out
+
+
+def _split_information(
+    a: FloatArray, prior_sc: FloatArray | None, null_thr: float
+) -> tuple[FloatArray, BoolArray, FloatArray, FloatArray | None, FloatArray]:
+    """Eigen-split of the lever-scaled information `a`: (eigenvectors, the mask of the
+    directions stronger than `null_thr`, A_s = the information in those, the prior's
+    information in the null space P_n Lambda_prior P_n (None without a prior or null
+    space), A_tot = A_s + that + P_n / UNCONSTRAINED_VAR)."""
+    lam, vec = np.linalg.eigh(a)
+    strong = lam >= null_thr
+    vs = vec[:, strong]
+    a_s = (vs * lam[strong]) @ vs.T
+    a_tot = a_s.copy()
+    pi_n = None
+    if not strong.all():
+        vn = vec[:, ~strong]
+        pn = vn @ vn.T
+        if prior_sc is not None:
+            pi_n = pn @ prior_sc @ pn
+            a_tot += pi_n
+        a_tot += pn / UNCONSTRAINED_VAR
+    return vec, strong, a_s, pi_n, a_tot
 
 
 def _residuals_many(
