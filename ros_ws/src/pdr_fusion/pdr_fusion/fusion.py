@@ -581,8 +581,8 @@ class FusionFilter:
         has_yaw = math.isfinite(yaw_var) and yaw_var <= c.fix_max_yaw_sigma_rad**2
         yaw_var = max(yaw_var, c.fix_min_yaw_sigma_rad**2) if has_yaw else math.inf
         if not self.initialized:
-            self._init_source = source
-            return self._initialize(fx, cov, has_yaw, yaw_var, pdr, pdr_dyaw_since, now_ns)
+            return self._initialize(source, fx, cov, has_yaw, yaw_var, pdr, pdr_dyaw_since,
+                                    now_ns)
         self.advance(max(now_ns, self.t_ns or now_ns), imu_fresh)
         shift = self._motion_since(fx.t_ns)
         if shift is None:
@@ -688,7 +688,7 @@ class FusionFilter:
         keep = self.x.copy(), self.P.copy(), self.delta_valid
         self.initialized = False
         self.theta_valid = False
-        res = self._initialize(fx, cov, has_yaw, yaw_var, pdr, pdr_dyaw_since, now_ns)
+        res = self._initialize(source, fx, cov, has_yaw, yaw_var, pdr, pdr_dyaw_since, now_ns)
         if res.status != "initialized":
             self.ekf.x, self.ekf.P = keep[0], keep[1]
             self.initialized, self.delta_valid = True, keep[2]
@@ -713,7 +713,7 @@ class FusionFilter:
         self.counts["reacquired"] = self.counts.get("reacquired", 0) + 1
         return True
 
-    def _initialize(self, fx: Fix, cov: FloatArray, has_yaw: bool, yaw_var: float,
+    def _initialize(self, source: str, fx: Fix, cov: FloatArray, has_yaw: bool, yaw_var: float,
                     pdr: PdrHeading | None, pdr_dyaw_since: float, now_ns: int) -> FixResult:
         """The first accepted fix: position from it; theta/delta from its yaw, or from the
         PDR heading (magnetometer + declination prior), or from a second fix."""
@@ -727,7 +727,7 @@ class FusionFilter:
         P[:2, :2] = cov
         P[BL, BL] = c.length_bias_sigma0_m**2
         P[MU, MU] = c.mount_sigma0_rad**2
-        self._init_bias(P, self._init_source)
+        self._init_bias(P, source)
         theta_ok = delta_ok = False
         if has_yaw:
             if v is not None:
@@ -749,7 +749,7 @@ class FusionFilter:
                 P[TH, DL] = P[DL, TH] = P[DL, DL]
                 theta_ok = True
         if not theta_ok and not delta_ok:
-            return self._two_fix_init(fx, cov, v, pdr, now_ns)
+            return self._two_fix_init(source, fx, cov, v, pdr, now_ns)
         P[DL, DL] = P[DL, DL] if delta_ok else 1.0
         P[TH, TH] = P[TH, TH] if theta_ok else 1.0
         self.ekf.x, self.ekf.P = x, P
@@ -763,10 +763,8 @@ class FusionFilter:
         self.pos_hist.clear()
         self._record(self.t_ns)
         self.pending = None
-        self._last_fix_ns[self._init_source] = fx.t_ns
+        self._last_fix_ns[source] = fx.t_ns
         return FixResult("initialized")
-
-    _init_source = ""
 
     def _init_bias(self, P: FloatArray, source: str) -> None:
         """b starts at 0 with its steady-state variance; a position taken from a biased
@@ -778,7 +776,7 @@ class FusionFilter:
             P[PY, PY] += v
             P[PX, BX] = P[BX, PX] = P[PY, BY] = P[BY, PY] = -v
 
-    def _two_fix_init(self, fx: Fix, cov: FloatArray, v: VioPose | None,
+    def _two_fix_init(self, source: str, fx: Fix, cov: FloatArray, v: VioPose | None,
                       pdr: PdrHeading | None, now_ns: int) -> FixResult:
         """No yaw anywhere: wait for a second fix `init_baseline_m` away; the direction
         between the two fixes against the same displacement in odom gives theta."""
@@ -802,7 +800,7 @@ class FusionFilter:
         P[TH, TH] = sig**2 + (0.02 * float(np.hypot(*do)) / float(np.hypot(*dm))) ** 2
         P[BL, BL] = c.length_bias_sigma0_m**2
         P[MU, MU] = c.mount_sigma0_rad**2
-        self._init_bias(P, self._init_source)
+        self._init_bias(P, source)
         self.ekf.x, self.ekf.P = x, P
         self.initialized, self.theta_valid, self.delta_valid = True, True, False
         self.t_ns = max(now_ns, fx.t_ns)

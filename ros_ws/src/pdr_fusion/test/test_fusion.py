@@ -378,3 +378,37 @@ def test_samples_peeked_ahead_of_the_window_are_published_once(sim_demo: Path,
     for topic in ("/localization/odom", "/localization/map_to_odom"):
         stamps = [o.msg.header.stamp for o in outs if o.topic == topic]
         assert len(stamps) == len(batch), topic
+
+
+def test_reacquiring_from_plane_fixes_restarts_with_their_offset_uncertainty() -> None:
+    """A restart from the plane matcher's fixes (the filter started from another source)
+    takes the position from fixes that carry the offset b: var(p) includes var(b), and p
+    and b are anti-correlated, as when the filter first starts from a plane fix."""
+    import numpy as np_
+
+    from pdr_fusion.fusion import BX, PX, Fix, FusionConfig, FusionFilter, VioPose
+
+    cfg = FusionConfig()
+    f = FusionFilter(cfg)
+
+    def vio(t_s: float) -> None:
+        f.vio(VioPose(int(t_s * S), 0.0, 0.0, 0.0, 0.0, 0.0, 0.01), None, False)
+
+    def fix(source: str, t_s: float, x: float) -> str:
+        fx = Fix(int(t_s * S), x, 0.0, 0.0, 0.0, np_.eye(2) * 0.05**2,
+                 math.radians(1.0) ** 2, math.inf)
+        return f.fix(source, fx, None, 0.0, int(t_s * S), False).status
+
+    vio(0.0)
+    assert fix("relocalization", 0.0, 0.0) == "initialized"
+    assert f.P[PX, BX] == 0.0
+    statuses = []
+    t = 20.0
+    for _ in range(cfg.reacquire_after_rejections):
+        vio(t)
+        statuses.append(fix("plane_matcher", t, 5.0))  # plane fixes 5 m away, agreeing
+        t += 0.5
+    assert statuses[-1] == "reacquired", statuses
+    assert f.x[PX] == pytest.approx(5.0)
+    assert f.P[PX, BX] == pytest.approx(-cfg.plane_bias_sigma_m**2)
+    assert f.P[PX, PX] >= cfg.plane_bias_sigma_m**2
