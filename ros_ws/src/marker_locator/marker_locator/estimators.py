@@ -26,8 +26,6 @@ import json
 import math
 import os
 from dataclasses import dataclass, field
-from importlib import resources
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -36,6 +34,7 @@ from numpy.typing import NDArray
 from indoorloc_core.fileio import atomic_write_text
 
 from .errors import ModelError
+from .jsonfile import load_json
 
 FloatArray = NDArray[np.float64]
 
@@ -227,24 +226,5 @@ class DistanceNet:
     @classmethod
     def load(cls, path: str | os.PathLike[str] | None = None) -> DistanceNet:
         """Load a model file; None or "" loads the packaged default model."""
-        if not path:
-            ref = resources.files("marker_locator").joinpath("models", DEFAULT_MODEL)
-            where = f"packaged model {DEFAULT_MODEL}"
-            try:
-                text = ref.read_text(encoding="utf-8")
-            except (OSError, FileNotFoundError):
-                raise ModelError(f"{where}: not found in the marker_locator package") from None
-        else:
-            p = Path(path)
-            where = str(p)
-            if not p.is_file():
-                raise ModelError(f"{p}: model file not found")
-            try:
-                text = p.read_text(encoding="utf-8")
-            except (OSError, UnicodeDecodeError) as exc:
-                raise ModelError(f"{p}: cannot read: {exc}") from None
-        try:
-            data = json.loads(text)
-        except json.JSONDecodeError as exc:
-            raise ModelError(f"{where}: not valid JSON (line {exc.lineno})") from None
+        data, where = load_json(path, DEFAULT_MODEL, "model")
         return cls.from_json(data, where)

@@ -26,8 +26,6 @@ import math
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from importlib import resources
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -36,6 +34,7 @@ from numpy.typing import NDArray
 from indoorloc_core.fileio import atomic_write_text
 
 from .errors import ModelError
+from .jsonfile import load_json
 
 FloatArray = NDArray[np.float64]
 METHODS = ("pinhole", "mlp", "pnp")
@@ -145,23 +144,7 @@ class CovarianceModel:
     @classmethod
     def load(cls, path: str | os.PathLike[str] | None = None) -> CovarianceModel:
         """Load a calibration file; None or "" loads the packaged default."""
-        if not path:
-            where = f"packaged calibration {DEFAULT_COVARIANCE}"
-            try:
-                text = resources.files("marker_locator").joinpath(
-                    "models", DEFAULT_COVARIANCE).read_text(encoding="utf-8")
-            except (OSError, FileNotFoundError):
-                raise ModelError(f"{where}: not found in the marker_locator package") from None
-        else:
-            p = Path(path)
-            where = str(p)
-            if not p.is_file():
-                raise ModelError(f"{p}: calibration file not found")
-            text = p.read_text(encoding="utf-8")
-        try:
-            data = json.loads(text)
-        except json.JSONDecodeError as exc:
-            raise ModelError(f"{where}: not valid JSON (line {exc.lineno})") from None
+        data, where = load_json(path, DEFAULT_COVARIANCE, "calibration")
         return cls.from_json(data, where)
 
 

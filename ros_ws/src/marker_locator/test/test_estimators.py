@@ -146,3 +146,23 @@ def test_packaged_default_model_loads() -> None:
     net = DistanceNet.load()
     assert net.hidden_units == 8 and net.w1.shape == (N_FEATURES, 8)
     assert net.info.get("trainer") == "sklearn.neural_network.MLPRegressor"
+
+
+def test_bad_calibration_files_are_one_line_model_errors(tmp_path: Path) -> None:
+    """The covariance calibration loads through the same reader as the network: a missing,
+    undecodable or non-JSON file is a ModelError naming it (an undecodable one used to
+    escape as a UnicodeDecodeError)."""
+    from marker_locator.fixes import CovarianceModel
+
+    assert CovarianceModel.load() is not None  # the packaged default
+    missing = tmp_path / "missing.json"
+    with pytest.raises(ModelError, match=f"{missing}: calibration file not found"):
+        CovarianceModel.load(missing)
+    binary = tmp_path / "binary.json"
+    binary.write_bytes(b"\xff\xfe\x00garbage")
+    with pytest.raises(ModelError, match=f"{binary}: cannot read"):
+        CovarianceModel.load(binary)
+    notjson = tmp_path / "notjson.json"
+    notjson.write_text("{not json")
+    with pytest.raises(ModelError, match=f"{notjson}: not valid JSON"):
+        CovarianceModel.load(notjson)
