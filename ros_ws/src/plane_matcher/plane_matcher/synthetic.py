@@ -64,6 +64,24 @@ def random_floor(rng: np.random.Generator, nx: int = 4, ny: int = 3, corridor_m:
     return np.asarray(segs, dtype=np.float64)
 
 
+def _inside_disc(a: FloatArray, b: FloatArray, dev: FloatArray, radius_m: float
+                 ) -> tuple[FloatArray, float, float] | None:
+    """The part of segment a-b within `radius_m` of `dev`: (unit direction u, s0, s1), the
+    part being a + s u for s in [s0, s1] (s1 < s0 when the disc only meets the line
+    outside the segment); None for a degenerate segment or a line that misses the disc.
+    |a + s u - dev| <= r: s = -u.w +- sqrt((u.w)^2 - (|w|^2 - r^2)), w = a - dev."""
+    length = float(np.hypot(*(b - a)))
+    if length < 1e-9:
+        return None
+    u = (b - a) / length
+    w = a - dev
+    bq = float(u @ w)
+    disc = bq * bq - (float(w @ w) - radius_m**2)
+    if disc <= 0:
+        return None
+    return u, max(0.0, -bq - math.sqrt(disc)), min(length, -bq + math.sqrt(disc))
+
+
 def observe(walls: FloatArray, device_xy: FloatArray, radius_m: float,
             rng: np.random.Generator, min_len_m: float = 0.5, partial: bool = True,
             keep: float = 1.0) -> FloatArray:
@@ -73,20 +91,11 @@ def observe(walls: FloatArray, device_xy: FloatArray, radius_m: float,
     out = []
     dev = np.asarray(device_xy, dtype=np.float64).reshape(2)
     for x1, y1, x2, y2 in np.asarray(walls, dtype=np.float64):
-        a, b = np.array([x1, y1]), np.array([x2, y2])
-        d = b - a
-        length = float(np.hypot(*d))
-        if length < 1e-9:
+        a = np.array([x1, y1])
+        inside = _inside_disc(a, np.array([x2, y2]), dev, radius_m)
+        if inside is None:
             continue
-        u = d / length
-        # the part of the line inside the disc: |a + s u - dev| <= r
-        w = a - dev
-        bq = float(u @ w)
-        disc = bq * bq - (float(w @ w) - radius_m**2)
-        if disc <= 0:
-            continue
-        s0 = max(0.0, -bq - math.sqrt(disc))
-        s1 = min(length, -bq + math.sqrt(disc))
+        u, s0, s1 = inside
         if s1 - s0 < min_len_m or rng.random() > keep:
             continue
         if partial:
@@ -247,18 +256,11 @@ def _visible(walls: FloatArray, dev: FloatArray, radius_m: float
     """The part of each wall within `radius_m` of `dev` (at least 0.5 m of it)."""
     out = []
     for wid, (x1, y1, x2, y2) in enumerate(np.asarray(walls, dtype=np.float64)):
-        a, b = np.array([x1, y1]), np.array([x2, y2])
-        length = float(np.hypot(*(b - a)))
-        if length < 1e-9:
+        a = np.array([x1, y1])
+        inside = _inside_disc(a, np.array([x2, y2]), dev, radius_m)
+        if inside is None:
             continue
-        u = (b - a) / length
-        w = a - dev
-        bq = float(u @ w)
-        disc = bq * bq - (float(w @ w) - radius_m**2)
-        if disc <= 0:
-            continue
-        s0 = max(0.0, -bq - math.sqrt(disc))
-        s1 = min(length, -bq + math.sqrt(disc))
+        u, s0, s1 = inside
         if s1 - s0 >= 0.5:
             p, q = a + s0 * u, a + s1 * u
             out.append((wid, (float(p[0]), float(p[1]), float(q[0]), float(q[1]))))
