@@ -8,6 +8,7 @@ and read by attribute, which both flavours share."""
 
 from __future__ import annotations
 
+import heapq
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -122,6 +123,13 @@ class Component:
     #: as the offline runner does, so that a component whose result depends on the order
     #: of messages across topics gives the same result live (at this much extra latency)
     reorder_window_s: float = 0.0
+    #: follower topic -> leader topic: a follower message stamped t is handled only once
+    #: the leader has been handled up to t (a leader message at the same stamp goes first),
+    #: in both drivers, so that a result does not depend on which of two topics published
+    #: at the same instant reaches the node first; held at most `wait_for_max_s` of stamp
+    #: time (the leader may have stopped)
+    wait_for: Mapping[str, str] = {}
+    wait_for_max_s: float = 0.5
     triggers: Mapping[str, str] = {}  # Trigger service name -> what it does
 
     def __init__(self, values: Mapping[str, Any] | None = None, types: MsgTypes = ROSBAGS):
@@ -129,6 +137,10 @@ class Component:
         self.config = resolve_params(self.params, values or {})
         self.counters = Counters()
         self.notices: list[str] = []  # one-time messages for the user (logged by the driver)
+        self._held: list[tuple[int, int, str, Any]] = []  # heap of (stamp, seq, topic, msg)
+        self._held_seq = 0
+        self._leader_ns: dict[str, int] = {}  # leader topic -> newest stamp handled
+        self._newest_ns: int | None = None  # newest stamp received on any topic
 
     def notice(self, text: str) -> None:
         """Queue a one-line message for the user; the driver logs it once."""
@@ -141,6 +153,54 @@ class Component:
     def handle(self, topic: str, stamp_ns: int, msg: Any) -> list[Output]:
         """Process one input message. Must not raise on bad data: drop and count it."""
         return []
+
+    def receive(self, topic: str, stamp_ns: int, msg: Any) -> list[Output]:
+        """What the drivers call for each input message: `handle` it, or hold it as
+        `wait_for` asks; returns the outputs of everything handled now, in order."""
+        if not self.wait_for:
+            return self.handle(topic, stamp_ns, msg)
+        if self._newest_ns is None or stamp_ns > self._newest_ns:
+            self._newest_ns = stamp_ns
+        outs: list[Output] = []
+        if topic in self.wait_for:
+            heapq.heappush(self._held, (stamp_ns, self._held_seq, topic, msg))
+            self._held_seq += 1
+        elif topic in self.wait_for.values():
+            # followers stamped before this leader message go first, then it, then those
+            # at its stamp (the order of a recording that logs the leader first)
+            outs.extend(self._release(ahead=(topic, stamp_ns - 1)))
+            outs.extend(self.handle(topic, stamp_ns, msg))
+            self._leader_ns[topic] = max(self._leader_ns.get(topic, stamp_ns), stamp_ns)
+        else:
+            outs.extend(self.handle(topic, stamp_ns, msg))
+        outs.extend(self._release(self._newest_ns - int(self.wait_for_max_s * 1e9)))
+        return outs
+
+    def release_held(self, now_ns: int | None = None) -> list[Output]:
+        """Handle the held messages older than `wait_for_max_s` at `now_ns` (all of them
+        with None: the end of a recording); the drivers call it on a timer."""
+        if not self._held:
+            return []
+        horizon = 2**63 - 1 if now_ns is None else now_ns - int(self.wait_for_max_s * 1e9)
+        return self._release(horizon)
+
+    def _release(self, horizon_ns: int = -(2**63), ahead: tuple[str, int] | None = None
+                 ) -> list[Output]:
+        """Handle held messages in stamp order while the oldest may go: its leader has
+        been handled up to its stamp (`ahead` counts a leader as at least that far), or it
+        is stamped at or before `horizon_ns`."""
+        outs: list[Output] = []
+        while self._held:
+            stamp_ns, _, topic, msg = self._held[0]
+            leader = self.wait_for[topic]
+            lead = self._leader_ns.get(leader, -(2**63))
+            if ahead is not None and ahead[0] == leader:
+                lead = max(lead, ahead[1])
+            if stamp_ns > lead and stamp_ns > horizon_ns:
+                break
+            heapq.heappop(self._held)
+            outs.extend(self.handle(topic, stamp_ns, msg))
+        return outs
 
     def peek(self, topic: str, stamp_ns: int, msg: Any) -> list[Output]:
         """Called for every input message before `handle`, and live at its arrival, ahead

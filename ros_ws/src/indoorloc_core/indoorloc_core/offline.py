@@ -60,14 +60,14 @@ class Router:
             emitted.append(out)
             for comp in self.subscribers.get(out.topic, ()):
                 queue.extend(comp.peek(out.topic, stamp_ns, out.msg))
-                queue.extend(comp.handle(out.topic, stamp_ns, out.msg))
+                queue.extend(comp.receive(out.topic, stamp_ns, out.msg))
         return emitted
 
     def deliver(self, topic: str, stamp_ns: int, msg: Any) -> list[Output]:
         outs: list[Output] = []
         for comp in self.subscribers.get(topic, ()):
             outs.extend(comp.peek(topic, stamp_ns, msg))
-            outs.extend(comp.handle(topic, stamp_ns, msg))
+            outs.extend(comp.receive(topic, stamp_ns, msg))
         return self.route(outs, stamp_ns)
 
     def tick_until(self, now_ns: int) -> list[tuple[int, list[Output]]]:
@@ -88,6 +88,13 @@ class Router:
         outs: list[Output] = []
         for comp in self.components:
             outs.extend(comp.start(now_ns))
+        return self.route(outs, now_ns)
+
+    def finish(self, now_ns: int) -> list[Output]:
+        """The end of the input: what components still hold (`wait_for`) is handled."""
+        outs: list[Output] = []
+        for comp in self.components:
+            outs.extend(comp.release_held())
         return self.route(outs, now_ns)
 
 
@@ -148,6 +155,8 @@ def run_offline(
                 if now - last_progress > 1.0:
                     last_progress = now
                     progress(report.input_messages / max(total, 1), (last - first) / 1e9)
+        if first is not None:
+            write(router.finish(last), last)
         report.wall_s = time.perf_counter() - t_wall
         report.recording_s = (last - first) / 1e9 if first is not None else 0.0
     for comp in components:

@@ -9,7 +9,7 @@ from __future__ import annotations
 import heapq
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import rclpy
@@ -148,7 +148,8 @@ class ComponentNode(Node):
         self._held: list[tuple[int, int, str, Any]] = []  # heap of (stamp, seq, topic, msg)
         self._seq = 0
         self._last_arrival = time.monotonic()
-        if self._reorder_ns > 0:  # a steady-clock timer: it runs when sim time stands still
+        if self._reorder_ns > 0 or component_cls.wait_for:
+            # a steady-clock timer: it runs when sim time stands still
             from rclpy.clock import Clock, ClockType
 
             steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -241,10 +242,12 @@ class ComponentNode(Node):
     def _release_due(self) -> None:
         """Release what the window has passed; everything once the inputs go quiet (end of
         a replay, a stalled clock) for longer than the window plus 0.2 s of wall time."""
-        if time.monotonic() - self._last_arrival > self._reorder_ns / 1e9 + 0.2:
-            self._release(2**63 - 1)
-        else:
-            self._release(self._data_now_ns() - self._reorder_ns)
+        quiet = time.monotonic() - self._last_arrival > self._reorder_ns / 1e9 + 0.2
+        self._release(2**63 - 1 if quiet else self._data_now_ns() - self._reorder_ns)
+        if self.component.wait_for:  # followers whose leader stopped, or all once quiet
+            horizon = None if quiet else self._data_now_ns() - self._reorder_ns
+            self._publish_safely("held messages",
+                                 lambda: self.component.release_held(horizon))
 
     def _release(self, upto_ns: int) -> None:
         """Hand the held messages stamped at or before `upto_ns` over in stamp order."""
@@ -253,11 +256,14 @@ class ComponentNode(Node):
             self._handle(topic, stamp_ns, msg)
 
     def _handle(self, topic: str, stamp_ns: int, msg: Any) -> None:
+        self._publish_safely(topic, lambda: self.component.receive(topic, stamp_ns, msg))
+
+    def _publish_safely(self, what: str, work: Callable[[], list[Output]]) -> None:
         try:
-            outs = self.component.handle(topic, stamp_ns, msg)
+            outs = work()
         except Exception as exc:  # a component bug must not kill the node on one message
             self.get_logger().error(
-                f"{topic}: message dropped, {type(exc).__name__}: {exc}",
+                f"{what}: message dropped, {type(exc).__name__}: {exc}",
                 throttle_duration_sec=5.0,
             )
             return

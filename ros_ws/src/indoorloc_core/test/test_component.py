@@ -2,7 +2,13 @@ from pathlib import Path
 
 import pytest
 
-from indoorloc_core.component import ParameterError, ParamSpec, resolve_params
+from indoorloc_core.component import (
+    Component,
+    Output,
+    ParameterError,
+    ParamSpec,
+    resolve_params,
+)
 from indoorloc_core.errors import IndoorlocError
 from indoorloc_core.params import for_node, load_ros_params
 
@@ -56,3 +62,73 @@ def test_ros_params_errors(tmp_path: Path) -> None:
     f.write_text("a: [1,\n")
     with pytest.raises(IndoorlocError, match="not valid YAML"):
         load_ros_params(f)
+
+
+# ------------------------------------------------------------- wait_for (follower/leader)
+class _Follower(Component):
+    """Records the order in which it handles a leader and a follower topic."""
+
+    name = "follower"
+    inputs = {"/lead": "std_msgs/msg/Empty", "/follow": "std_msgs/msg/Empty",
+              "/other": "std_msgs/msg/Empty"}
+    wait_for = {"/follow": "/lead"}
+    wait_for_max_s = 0.5
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.log: list[tuple[str, int]] = []
+
+    def handle(self, topic: str, stamp_ns: int, msg: object) -> list[Output]:
+        self.log.append((topic, stamp_ns))
+        return [Output(topic, stamp_ns)]
+
+
+MS = 1_000_000
+
+
+def _feed(comp: Component, seq: list[tuple[str, int]]) -> list[Output]:
+    outs: list[Output] = []
+    for topic, t in seq:
+        outs.extend(comp.receive(topic, t * MS, None))
+    return outs
+
+
+def test_a_follower_waits_for_its_leader_at_the_same_stamp() -> None:
+    c = _Follower()
+    outs = _feed(c, [("/lead", 0), ("/follow", 100), ("/lead", 100), ("/lead", 133)])
+    assert c.log == [("/lead", 0), ("/lead", 100 * MS), ("/follow", 100 * MS),
+                     ("/lead", 133 * MS)]
+    assert [o.topic for o in outs] == [t for t, _ in c.log]  # outputs in handling order
+
+
+def test_the_handling_order_does_not_depend_on_the_arrival_order() -> None:
+    a, b = _Follower(), _Follower()
+    _feed(a, [("/lead", 0), ("/lead", 100), ("/follow", 100), ("/follow", 120),
+              ("/lead", 133), ("/other", 140), ("/lead", 166)])
+    _feed(b, [("/lead", 0), ("/follow", 100), ("/lead", 100), ("/follow", 120),
+              ("/other", 140), ("/lead", 133), ("/lead", 166)])
+    # a follower stamped between two leader messages goes before the later one; a topic
+    # outside `wait_for` is handled at once, whatever is held
+    want = [("/lead", 0), ("/lead", 100), ("/follow", 100), ("/follow", 120), ("/lead", 133),
+            ("/lead", 166)]
+    ordered = [[e for e in c.log if e[0] != "/other"] for c in (a, b)]
+    assert ordered[0] == ordered[1] == [(t, s * MS) for t, s in want]
+    assert ("/other", 140 * MS) in a.log and ("/other", 140 * MS) in b.log
+
+
+def test_a_follower_is_not_held_forever_when_the_leader_stops() -> None:
+    c = _Follower()
+    _feed(c, [("/lead", 0), ("/follow", 100), ("/follow", 400)])
+    assert c.log == [("/lead", 0)]
+    _feed(c, [("/follow", 650)])  # 0.5 s past the first follower's stamp
+    assert c.log == [("/lead", 0), ("/follow", 100 * MS)]
+    c.release_held(1200 * MS)  # a driver's timer, the inputs quiet
+    assert c.log[-2:] == [("/follow", 400 * MS), ("/follow", 650 * MS)]
+    assert c.release_held() == []
+
+
+def test_the_end_of_the_input_releases_everything_held() -> None:
+    c = _Follower()
+    _feed(c, [("/lead", 0), ("/follow", 50)])
+    assert [o.topic for o in c.release_held()] == ["/follow"]
+    assert c.log == [("/lead", 0), ("/follow", 50 * MS)]

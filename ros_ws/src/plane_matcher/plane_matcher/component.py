@@ -343,6 +343,9 @@ class PlaneMatcherComponent(Component):
         "/vio/planes": "visualization_msgs/msg/MarkerArray",
         "/map/planes": "visualization_msgs/msg/MarkerArray",
     }
+    # planes are matched at the newest VIO pose at or before their stamp: the pose of the
+    # same stamp goes first, whichever reaches the node first live
+    wait_for = {"/vio/planes": "/vio/odom"}
     outputs = {
         FIX_TOPIC: "geometry_msgs/msg/PoseWithCovarianceStamped",
         MAP_TO_ODOM_TOPIC: "geometry_msgs/msg/TransformStamped",

@@ -106,6 +106,25 @@ def test_the_component_publishes_fixes_and_corrections(types) -> None:
     assert comp.counters.emitted[FIX_TOPIC] == len(fixes)
 
 
+def test_the_fixes_do_not_depend_on_which_of_planes_and_pose_comes_first() -> None:
+    """Live, the planes of a frame may reach the node before its VIO pose: the planes then
+    wait for the pose (`wait_for`), and the fixes are those of the recording's order."""
+    _, feed = _walk_messages()
+    swapped = list(feed)
+    for i in range(len(swapped) - 1):
+        if swapped[i + 1][1] == "/vio/planes" and swapped[i][0] == swapped[i + 1][0]:
+            swapped[i], swapped[i + 1] = swapped[i + 1], swapped[i]
+    assert swapped != feed
+    runs = []
+    for order in (feed, swapped):
+        comp = PlaneMatcherComponent({})
+        outs = [o for ns, topic, msg in order for o in comp.receive(topic, ns, msg)]
+        outs += comp.release_held()
+        runs.append([(o.topic, msgs.stamp_to_ns(o.msg.header.stamp),
+                      o.msg.pose.pose.position.x) for o in outs if o.topic == FIX_TOPIC])
+    assert len(runs[0]) > 50 and runs[0] == runs[1]
+
+
 def test_malformed_input_is_dropped_and_counted_never_published() -> None:
     walk, feed = _walk_messages()
     comp = PlaneMatcherComponent({})
