@@ -15,10 +15,12 @@ published that is not finite; a frame that does not give a fix publishes nothing
 Same results live and offline: a frame's gravity and carried heading must be those of the
 IMU samples up to the frame's stamp, whatever order the middleware delivers the topics in.
 So IMU samples are held `IMU_LAG_S` (stamp time) before they are applied, and a frame waits
-until an IMU sample later than it has arrived (or `gravity_max_gap_s` of later messages
-have passed without one, or there is no IMU at all); then the samples up to its stamp are
+until an IMU sample at or after its stamp has arrived (one topic arrives in order, so all
+those before it have then too), or `gravity_max_gap_s` of later messages have passed
+without one, or there is no IMU at all; then the samples up to its stamp are
 applied, in stamp order, and it is processed. The offline runner delivers in stamp order,
-so there the wait is one IMU sample (10 ms); live it absorbs the topics' relative delays."""
+so there a frame stamped with an IMU sample's stamp waits for nothing (else for the next
+sample, 10 ms at 100 Hz); live it absorbs the topics' relative delays."""
 
 from __future__ import annotations
 
@@ -273,7 +275,7 @@ class MarkerLocatorComponent(Component):
         gap_ns = int(self.config["gravity_max_gap_s"] * 1e9)
         while self._waiting:
             fr = self._waiting[0]
-            imu_past = self._last_imu_ns is not None and self._last_imu_ns > fr.stamp_ns
+            imu_past = self._last_imu_ns is not None and self._last_imu_ns >= fr.stamp_ns
             if not (imu_past or now_ns - fr.stamp_ns > gap_ns):
                 break
             while self._imu and self._imu[0].stamp_ns <= fr.stamp_ns:

@@ -66,6 +66,29 @@ def test_marker_table_adapter(types: msgs.MsgTypes, markers: list[Any]) -> None:
     assert np.allclose(by[42].corners_map(), markers[2].corners_map())
 
 
+def test_an_imu_sample_at_the_frames_stamp_releases_it(render: Callable[..., Any],
+                                                       markers: list[Any],
+                                                       k: np.ndarray) -> None:
+    """A frame stamped like an IMU sample (a phone's camera and IMU on one clock) goes as
+    soon as that sample is in, with the fix it gets when a later sample releases it."""
+    view = render(markers[2], 3.0, 25.0, seed=2)
+    t_ns = 20 * NS
+    fixes = []
+    for release_at in (t_ns, t_ns + NS // 100):
+        comp = MarkerLocatorComponent({})
+        comp.handle("/map/markers", 0, marker_table(markers, msgs.ROSBAGS))
+        r_mb = view.r_map_cam @ comp.locator.config.mounting.r_base_cam.T
+        feed_imu(comp, r_mb, t_ns - NS // 100, msgs.ROSBAGS)  # samples up to t - 10 ms
+        comp.handle("/camera/camera_info", t_ns, msgs.camera_info(t_ns, "camera", 640, 480, k))
+        img = msgs.compressed_image(t_ns, "camera", "jpeg", encode(view.gray, "jpeg", 80))
+        assert comp.handle("/camera/image/compressed", t_ns, img) == []  # waits for the IMU
+        outs = imu_after(comp, r_mb, release_at - NS // 100, msgs.ROSBAGS)
+        assert [o.topic for o in outs] == [FIX_TOPIC]
+        p = outs[0].msg.pose.pose.position
+        fixes.append((p.x, p.y, *outs[0].msg.pose.covariance))
+    assert np.allclose(fixes[0], fixes[1], rtol=0, atol=1e-12)
+
+
 @pytest.mark.parametrize("types", FLAVOURS, ids=IDS)
 def test_frame_gives_a_fix(types: msgs.MsgTypes, render: Callable[..., Any],
                            markers: list[Any], k: np.ndarray) -> None:
@@ -74,11 +97,11 @@ def test_frame_gives_a_fix(types: msgs.MsgTypes, render: Callable[..., Any],
     view = render(markers[2], 3.0, 25.0, seed=2)
     r_mb = view.r_map_cam @ comp.locator.config.mounting.r_base_cam.T
     t_ns = 20 * NS
-    feed_imu(comp, r_mb, t_ns, types)
+    feed_imu(comp, r_mb, t_ns - NS // 100, types)  # the IMU up to 10 ms before the image
     img = msgs.compressed_image(t_ns, "camera", "jpeg", encode(view.gray, "jpeg", 80), types)
     info = msgs.camera_info(t_ns, "camera", 640, 480, k, types=types)
-    # the image before its CameraInfo (the simulator's order): held; then it waits for the
-    # IMU sample after its stamp, so that its gravity is the one at its stamp
+    # the image before its CameraInfo (the simulator's order): held; then it waits for an
+    # IMU sample at or after its stamp, so that its gravity is the one at its stamp
     assert comp.handle("/camera/image/compressed", t_ns, img) == []
     assert comp.handle("/camera/camera_info", t_ns, info) == []
     outs = imu_after(comp, r_mb, t_ns, types)
@@ -208,7 +231,7 @@ def test_pdr_heading_input(render: Callable[..., Any], markers: list[Any], k: np
     view = render(markers[2], 4.0, 15.0, seed=4)
     r_mb = view.r_map_cam @ comp.locator.config.mounting.r_base_cam.T
     t_ns = 30 * NS
-    feed_imu(comp, r_mb, t_ns, msgs.ROSBAGS)
+    feed_imu(comp, r_mb, t_ns - NS // 100, msgs.ROSBAGS)
     from indoorloc_core.geometry import quat_from_rotmat
 
     cov = np.diag([0.1, 0.1, 0.1, 0.01, 0.01, math.radians(1.0) ** 2])
