@@ -115,3 +115,19 @@ def test_run_matches_offline(tmp_path: Path, domain: int) -> None:
         if topic in EVENT_DRIVEN:
             assert row["matched"] >= 0.95 * row["offline"], (topic, row)
             assert (row["max_position_diff_m"] or 0.0) <= 0.001, (topic, row)
+
+
+def test_latency_is_measured_from_the_first_publication_of_the_stamp(tmp_path: Path) -> None:
+    from indoorloc_core.live.bench_latency import _latencies
+
+    # two inputs share stamp T0 (published at 1.000 s and 1.004 s of wall time), one T0+1
+    log = tmp_path / "publish.csv"
+    log.write_text(f"/vio/odom,{T0},1000000000\n/vio/planes,{T0},1004000000\n"
+                   f"/vio/odom,{T0 + 1},2000000000\n")
+    out = tmp_path / "rec"
+    with bagio.BagWriter(out) as w:  # recorded (log time = receive wall time)
+        w.write("/fix", 1_012_500_000, msgs.point_stamped(T0, "map", (0, 0, 0)))
+        w.write("/fix", 2_003_000_000, msgs.point_stamped(T0 + 1, "map", (0, 0, 0)))
+        w.write("/fix", 2_500_000_000, msgs.point_stamped(T0 + 7, "map", (0, 0, 0)))  # no input
+    lat = _latencies(log, out)
+    assert lat == {"/fix": pytest.approx([12.5, 3.0])}

@@ -5,7 +5,9 @@ computed from an image, a pose from a VIO sample, ...), latency = the wall time 
 recorder received the output - the wall time the player published that input. The run is
 repeated at increasing playback rates; "loses nothing" means every event-driven output
 topic (steps, fixes) carries as many messages live as `offline` produces from the same
-input (timer-driven outputs follow the wall clock, so their counts differ by design)."""
+input (timer-driven outputs follow the wall clock, so their counts differ by design).
+p99 is numpy's linearly interpolated percentile: with fewer than 100 messages on a topic it
+lies between its two slowest, so the slowest is printed too."""
 
 from __future__ import annotations
 
@@ -77,7 +79,8 @@ def _run(args: argparse.Namespace) -> int:
               f"{args.duration:.0f} s of recording, ROS_DOMAIN_ID="
               f"{os.environ.get('ROS_DOMAIN_ID', '0')}, {os.cpu_count()} cores")
         print(f"offline outputs: {off.outputs}")
-        print(f"{'rate':>5} {'topic':32s} {'count':>11} {'median_ms':>10} {'p99_ms':>8}")
+        print(f"{'rate':>5} {'topic':32s} {'count':>11} {'median_ms':>10} {'p99_ms':>8} "
+              f"{'max_ms':>8}")
         best = None
         for rate in args.rates:
             log = work / f"publish_{rate}.csv"
@@ -93,7 +96,8 @@ def _run(args: argparse.Namespace) -> int:
                 vals = np.asarray(lat.get(topic, []))
                 med = f"{np.median(vals):10.2f}" if vals.size else f"{'-':>10}"
                 p99 = f"{np.percentile(vals, 99):8.2f}" if vals.size else f"{'-':>8}"
-                print(f"{rate:5.1f} {topic:32s} {n_live:5d}/{n_off:<5d} {med} {p99}")
+                top = f"{vals.max():8.2f}" if vals.size else f"{'-':>8}"
+                print(f"{rate:5.1f} {topic:32s} {n_live:5d}/{n_off:<5d} {med} {p99} {top}")
             if lossless:
                 best = rate
         print(f"highest rate that lost nothing: {best}x" if best else
