@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -105,10 +106,14 @@ class Detections:
     """The detected segments used in one match (in odom), with a noise level each."""
 
     def __init__(self, segs: FloatArray, sigma_m: FloatArray | float = 0.05,
-                 keys: tuple[object, ...] = ()) -> None:
+                 keys: tuple[object, ...] = (), drift_m: FloatArray | float = 0.0) -> None:
         self.segs = sg.as_segments(segs)
         self.m = int(self.segs.shape[0])
         self.sigma_m = np.broadcast_to(np.asarray(sigma_m, dtype=np.float64), (self.m,)).copy()
+        # the part of sigma_m that is VIO drift since the plane was registered: shared by
+        # all planes as drift rate x their age, not independent (the published covariance)
+        self.drift_m = np.minimum(
+            np.broadcast_to(np.asarray(drift_m, dtype=np.float64), (self.m,)), self.sigma_m)
         self.keys = keys
         self.a = self.segs[:, 0:2]
         self.b = self.segs[:, 2:4]
@@ -139,7 +144,7 @@ class Detections:
     def subset(self, idx: IntArray) -> Detections:
         """The detections `idx` (keys kept when present)."""
         keys = tuple(self.keys[int(i)] for i in idx) if self.keys else ()
-        out = Detections(self.segs[idx], self.sigma_m[idx], keys)
+        out = Detections(self.segs[idx], self.sigma_m[idx], keys, self.drift_m[idx])
         out.set_reference_sigma(self.sigma_ref)
         return out
 
@@ -705,6 +710,7 @@ def refine_many(
     a_cov = [np.zeros((f, f))] * nc
     null_dims = [f] * nc
     chi2_red = [1.0] * nc
+    last_rows: list[Any] = [None] * nc  # each hypothesis' rows at its last step
     failed = [False] * nc
     active = list(range(nc))
     for _ in range(cfg.refine_iterations if iterations is None else iterations):
@@ -719,7 +725,8 @@ def refine_many(
                               cfg)
         small_l = []
         for a, c in enumerate(active):
-            r, jac, w, wrr, in_cov = res[a]
+            r, jac, w, wrr, in_cov, _, _ = res[a]
+            last_rows[c] = res[a]
             x = xs[c]
             chi2_red[c] = float(np.sum(wrr)) / max(1, r.size - f)
             kappa = max(1.0, chi2_red[c])
@@ -779,8 +786,9 @@ def refine_many(
         lam_b = np.where(lam >= null_thr, lam, 1.0 / UNCONSTRAINED_VAR)
         cov_b[:f, :f] = inv_d @ ((vec / lam_b) @ vec.T) @ inv_d
         # the published covariance: the same split on the information it keeps
-        a_post = _split_information(a_cov[c], prior_sc, null_thr)[4]
-        cov_f[:f, :f] = inv_d @ np.linalg.inv(a_post) @ inv_d
+        cov_f[:f, :f] = inv_d @ _published_cov_sc(a_cov[c], prior_sc, null_thr,
+                                                  last_rows[c], chi2_red[c], dsc,
+                                                  dets.drift_m) @ inv_d
         if not cfg.similarity:
             cov[3, 3] = cov_b[3, 3] = cov_f[3, 3] = 1e-12
         out.append(Candidate(xs[c], cov, cov_b, n_inl, float((qual[c] * dets.weight).sum()),
@@ -788,6 +796,41 @@ def refine_many(
                              float(chi2_red[c]), int(votes[c]), int(fresh.sum()),
                              int((fresh & inl_mask).sum()), cov_f))
     return out
+
+
+def _published_cov_sc(
+    a_cov: FloatArray, prior_sc: FloatArray | None, null_thr: float, rows: Any,
+    chi2_red: float, dsc: FloatArray, drift_m: FloatArray,
+) -> FloatArray:
+    """The lever-scaled covariance a fix publishes. Without drift, inv(A_post) of the
+    information the covariance keeps (`a_cov`, split as in the step). A plane's sigma is
+    hypot(noise, d_i), d_i = drift rate x metres walked since it was registered: the drift
+    part moves all planes together (one drift vector u, scaled by each plane's age), so it
+    does not average out over planes as independent noise does. The estimate's response to
+    the rows' errors, dx = A^-1 P_s J' W e (P_s: the directions the planes constrain), gives
+    the sandwich: cov = B diag(W^2 kappa (sigma^2 - d^2)) B' + M M' + the null space's
+    part, B = A^-1 P_s J', M = B diag(W sqrt(kappa) d) J_c (J_c: a row's response to a
+    translation of its plane, its Jacobian's first two columns), kappa the reduced
+    chi-square (W already holds 1 / kappa). With d = 0 it is inv(A_post) again."""
+    vec, strong, a_s, _, a_post = _split_information(a_cov, prior_sc, null_thr)
+    ainv = np.asarray(np.linalg.inv(a_post), dtype=np.float64)
+    if rows is None or not strong.any() or not np.any(drift_m > 0.0):
+        return ainv
+    _, jac, w, _, in_cov, sig, row_det = rows
+    kappa = max(1.0, chi2_red)
+    j_in = jac[in_cov]
+    wk = w[in_cov] / kappa
+    sig_in = sig[in_cov]
+    d = drift_m[row_det[in_cov]]
+    vs = vec[:, strong]
+    lam, vs_e = np.linalg.eigh(a_s)  # A_s's eigen-decomposition on its own subspace
+    keep = lam >= null_thr
+    a_s_inv = (vs_e[:, keep] / lam[keep]) @ vs_e[:, keep].T
+    b = a_s_inv @ (vs @ vs.T) @ (j_in / dsc).T  # (f, R) lever-scaled response
+    indep = (b * (wk**2 * kappa * np.maximum(sig_in**2 - d**2, 0.0))) @ b.T
+    m = (b * (wk * math.sqrt(kappa) * d)) @ j_in[:, 0:2]
+    null_part = ainv - a_s_inv  # A_post is block-diagonal in the strong / null split
+    return indep + m @ m.T + null_part
 
 
 def _split_information(
@@ -817,14 +860,15 @@ def _residuals_many(
     active: list[int], assoc: IntArray, rot: list[tuple[float, float, float, float, float]],
     relx: FloatArray, rely: FloatArray, sig_all: FloatArray, model: WallModel,
     cfg: MatchConfig,
-) -> list[tuple[FloatArray, FloatArray, FloatArray, FloatArray, BoolArray]]:
+) -> list[tuple[FloatArray, FloatArray, FloatArray, FloatArray, BoolArray, FloatArray,
+                IntArray]]:
     """The Gauss-Newton rows of the hypotheses `active` (their associations `assoc[c]`,
     rotations `rot` = (s, cos, sin, c_x, c_y) per hypothesis), computed together. Per
-    hypothesis (r, J, w, w r^2, kept in the covariance), its rows in `refine`'s order: its
-    n inliers' first endpoints, their second endpoints against their model lines, then the
-    extent residuals (`_extent_residuals`) of the lower ends, then of the upper ends. J is
-    C-contiguous, or the first columns of an (N, 4) array when there is no extent residual
-    (the layouts `refine` had)."""
+    hypothesis (r, J, w, w r^2, kept in the covariance, sigma, detection), its rows in
+    `refine`'s order: its n inliers' first endpoints, their second endpoints against their
+    model lines, then the extent residuals (`_extent_residuals`) of the lower ends, then of
+    the upper ends. J is C-contiguous, or the first columns of an (N, 4) array when there is
+    no extent residual (the layouts `refine` had)."""
     f = cfg.dof
     m = assoc.shape[1]
     na = len(active)
@@ -863,6 +907,7 @@ def _residuals_many(
         vxa, vya = np.concatenate([vx, vx[e_rows]]), np.concatenate([vy, vy[e_rows]])
         sig = np.concatenate([sig_w, np.hypot(cfg.extent_noise_m, sig_w[e_rows])])
         in_cov = np.concatenate([np.ones(2 * n1, dtype=bool), two_sided])
+        row_det = np.concatenate([det, det, np.concatenate([det, det])[e_rows]])
     else:  # each row to its place in its hypothesis' rows
         n_c = np.bincount(cl, minlength=na)
         pos = np.arange(n1) - (np.cumsum(n_c) - n_c)[cl]  # rank of an inlier in its hypothesis
@@ -893,6 +938,7 @@ def _residuals_many(
         vxa, vya = vx[src], vy[src]
         sig_l = sig_w[src]
         sig = np.where(is_ext, np.hypot(cfg.extent_noise_m, sig_l), sig_l)
+        row_det = np.concatenate([det, det])[src]
     jac = np.empty((nt, f))
     jac[:, 0] = ax
     jac[:, 1] = ay
@@ -903,7 +949,7 @@ def _residuals_many(
     w = np.where(z <= cfg.huber_k, 1.0, cfg.huber_k / np.maximum(z, 1e-12)) / sig**2
     wrr = w * r * r
     if na == 1 and n_ext[0]:
-        return [(r, jac, w, wrr, in_cov)]
+        return [(r, jac, w, wrr, in_cov, sig, row_det)]
     out = []
     for a in range(na):
         sl = slice(first[a], first[a] + tot[a])
@@ -912,7 +958,7 @@ def _residuals_many(
             buf = np.empty((tot[a], 4))
             buf[:, :f] = j_a
             j_a = buf[:, :f]
-        out.append((r[sl], j_a, w[sl], wrr[sl], in_cov[sl]))
+        out.append((r[sl], j_a, w[sl], wrr[sl], in_cov[sl], sig[sl], row_det[sl]))
     return out
 
 

@@ -255,6 +255,7 @@ def working_set(planes: PlaneSet, device_xy: FloatArray, path_m: float,
         info = np.minimum(length[idx], 5.0) / sigma**2
         pick = np.sort(np.argsort(-info, kind="stable")[: cfg.max_planes])
         idx, sigma = idx[pick], sigma[pick]
-    dets = Detections(segs[idx], sigma, tuple(keys[int(i)] for i in idx))
+    dets = Detections(segs[idx], sigma, tuple(keys[int(i)] for i in idx),
+                      cfg.drift_per_m * age[idx])
     dets.set_reference_sigma(cfg.noise_m)
     return dets

@@ -179,3 +179,40 @@ def test_a_one_sided_extent_bound_holds_the_estimate_but_not_the_covariance() ->
     whole = np.vstack([long_walls, [[10.0, 3.2, 11.0, 3.2]]])
     c = refine(np.array([10.0, 1.5, 0.0, 0.0]), Detections(whole, 0.05), model, cfg, dev, cand)
     assert c is not None and c.cov_fix is not None and math.sqrt(c.cov_fix[0, 0]) < 0.2
+
+
+def test_the_published_covariance_counts_the_drift_shared_by_all_planes() -> None:
+    """Planes registered d_i = drift x age ago all moved by the same drift (one vector,
+    scaled by their ages): that error does not average out over planes. The published
+    covariance (cov_fix) covers it, NEES ~ 2 in 2-D; the refinement's own covariance,
+    which counts each plane's sigma as independent, is overconfident."""
+    rng = np.random.default_rng(5)
+    walls = syn.random_floor(rng)
+    model = WallModel(walls)
+    t = Sim2(1.0, 0.3, 4.0, -2.0)
+    nees_fix, nees_own = [], []
+    for _ in range(60):
+        lo, hi = walls[:, :2].min(axis=0) + 3.0, walls[:, :2].max(axis=0) - 3.0
+        dev = rng.uniform(lo, hi)
+        det = syn.to_odom(syn.observe(walls, dev, 8.0, rng), t)
+        anchor = t.inverse().apply(dev[None])[0]
+        d = 0.02 * rng.uniform(0.0, 20.0, det.shape[0])  # up to 20 m walked since
+        noisy = syn.perturb(det, rng, endpoint_sigma_m=0.02)
+        shift = d[:, None] * rng.normal(0.0, 1.0, 2)[None, :]  # one drift for all
+        noisy[:, 0:2] += shift
+        noisy[:, 2:4] += shift
+        best = match(Detections(noisy, np.hypot(0.05, d), (), d), model, MatchConfig(), anchor,
+                     rng=rng).best
+        assert best is not None and best.cov_fix is not None
+        e = best.x[:2] - t.to_anchored(anchor)[:2]
+        nees_fix.append(float(e @ np.linalg.solve(best.cov_fix[:2, :2], e)))
+        nees_own.append(float(e @ np.linalg.solve(best.cov[:2, :2], e)))
+    # the median of a chi-square with 2 dof is 1.39 (its mean would follow the few trials
+    # whose large shift put a plane on the wrong wall)
+    assert 0.9 < np.median(nees_fix) < 2.0
+    assert np.median(nees_own) > 5.0
+    # without drift the published covariance is the refinement's own (one-sided bounds
+    # aside): noise alone averages out
+    best = match(Detections(det, 0.05), model, MatchConfig(), anchor).best
+    assert best is not None and best.cov_fix is not None
+    assert np.allclose(best.cov_fix[:3, :3], best.cov[:3, :3], rtol=0.2)
