@@ -70,6 +70,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
@@ -195,7 +196,7 @@ class HeadingFilter:
         self._t_pred: float | None = None  # time of the last covariance prediction
         self._psi_gyro = 0.0  # bias-corrected gyro heading, never corrected
         self._hist: deque[tuple[float, float, float]] = deque()  # (t, psi_mag, psi_gyro)
-        self._ref_buf: deque[tuple[float, float, float]] = deque()  # (t, norm, dip)
+        self._ref_buf: deque[tuple[float, Vec3, Vec3]] = deque()  # (t, raw m (uT), up_b)
         self.ref_norm_ut = c.mag_norm_ut if c.mag_norm_ut > 0 else 0.0
         self.ref_dip_rad = math.radians(c.mag_dip_deg) if c.mag_norm_ut > 0 else 0.0
         self.ref_ready = c.mag_norm_ut > 0
@@ -206,7 +207,7 @@ class HeadingFilter:
         self._init_all = (0.0, 0.0, 0)
         # the references when the heading was (re)started from the magnetometer; a change
         # beyond twice the tolerances restarts the heading's covariance
-        self._ref_at_start: tuple[float, float] | None = None
+        self._ref_at_start: list[tuple[float, Vec3, Vec3]] | None = None  # its samples
         self._ref_changed = False
         self.counts = {"accepted": 0, "downweighted": 0, "rejected": 0,
                        "hard_iron_used": 0, "hard_iron_rejected": 0, "restarts": 0}
@@ -300,30 +301,41 @@ class HeadingFilter:
         self._inject()
         self.counts["hard_iron_used"] += 1
 
-    def _reference(self, t_s: float, norm_ut: float, dip: float, steady: bool) -> None:
-        """Learnt references: the medians of |m| and dip over the last
-        `mag_reference_window_s` of gyro-consistent samples (one every 0.2 s)."""
+    def _reference(self, t_s: float, raw_ut: Vec3, up_b: Vec3, steady: bool) -> None:
+        """Learnt references: the medians of |m - h| and dip over the last
+        `mag_reference_window_s` of gyro-consistent samples (one every 0.2 s), each sample
+        corrected with the current hard-iron estimate h (it stores the raw field and the up
+        vector), not with the one of its own time."""
         c = self.config
         if c.mag_norm_ut > 0 or not steady:
             return
         buf = self._ref_buf
         if buf and t_s - buf[-1][0] < 0.2:
             return
-        buf.append((t_s, norm_ut, dip))
+        buf.append((t_s, raw_ut, up_b))
         while t_s - buf[0][0] > c.mag_reference_window_s:
             buf.popleft()
         if len(buf) >= 5 and buf[-1][0] - buf[0][0] >= min(c.mag_reference_s,
                                                              c.mag_reference_window_s):
-            norms = sorted(b[1] for b in buf)
-            dips = sorted(b[2] for b in buf)
-            self.ref_norm_ut = norms[len(norms) // 2]
-            self.ref_dip_rad = dips[len(dips) // 2]
+            self.ref_norm_ut, self.ref_dip_rad = self._medians(buf)
             self.ref_ready = True
-            r0 = self._ref_at_start
-            if r0 is not None and (
-                    abs(self.ref_norm_ut - r0[0]) > 2.0 * c.mag_norm_tolerance_ut
-                    or abs(self.ref_dip_rad - r0[1]) > 2.0 * math.radians(c.mag_dip_tolerance_deg)):
-                self._ref_changed = True
+            if self._ref_at_start is not None:
+                n0, d0 = self._medians(self._ref_at_start)
+                dip_tol = math.radians(c.mag_dip_tolerance_deg)
+                if (abs(self.ref_norm_ut - n0) > 2.0 * c.mag_norm_tolerance_ut
+                        or abs(self.ref_dip_rad - d0) > 2.0 * dip_tol):
+                    self._ref_changed = True
+
+    def _medians(self, samples: Iterable[tuple[float, Vec3, Vec3]]) -> tuple[float, float]:
+        """Upper medians of |f| (uT) and dip (rad) of stored (t, raw m, up_b) samples, with
+        f = m - h for the current hard-iron estimate h: |f| and dip = asin(-f.u / |f|)."""
+        rows = list(samples)
+        f = np.array([r[1] for r in rows]) - self.hard_iron
+        u = np.array([r[2] for r in rows])
+        norms = np.sqrt(np.einsum("ij,ij->i", f, f))
+        dips = np.arcsin(np.clip(-np.einsum("ij,ij->i", f, u) / norms, -1.0, 1.0))
+        k = len(rows) // 2
+        return float(np.partition(norms, k)[k]), float(np.partition(dips, k)[k])
 
     def mag_update(self, t_s: float, field_t: Vec3, up_b: Vec3) -> MagResult:
         """One magnetometer sample (tesla, body frame) with the current up vector."""
@@ -350,7 +362,7 @@ class HeadingFilter:
             checked = True
         steady = gyro_dev <= math.radians(c.mag_gyro_tolerance_deg) and (
             checked or not self.has_gyro)
-        self._reference(t_s, norm_ut, dip, steady)
+        self._reference(t_s, raw, up_b, steady)
         score = gyro_dev / math.radians(c.mag_gyro_tolerance_deg) if self.has_gyro else 0.0
         reason = "gyro disagreement" if score > 1.0 else ""
         if self.ref_ready:
@@ -364,7 +376,7 @@ class HeadingFilter:
         if not self.referenced:
             return self._start(t_s, psi_m, score, checked, self._mag_h(field, up_b))
         if self._ref_at_start is None and self.ref_ready:
-            self._ref_at_start = (self.ref_norm_ut, self.ref_dip_rad)
+            self._ref_at_start = list(self._ref_buf)
         H = None
         if self._ref_changed:
             # the field now taken for the Earth's would have been rejected by the references
@@ -372,7 +384,7 @@ class HeadingFilter:
             # certainty and its ties to b and h (the bias, learnt from heading changes, and
             # the hard iron, from the gyro, stay), so the new field re-starts it.
             self._ref_changed = False
-            self._ref_at_start = (self.ref_norm_ut, self.ref_dip_rad)
+            self._ref_at_start = list(self._ref_buf)
             H = self._mag_h(field, up_b)
             P = self.kf.P
             var = max(self.variance, c.mag_sigma_rad**2 + float(H[0, 2:] @ P[2:, 2:] @ H[0, 2:]))

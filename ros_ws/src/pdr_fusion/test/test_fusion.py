@@ -160,9 +160,12 @@ def test_vio_timeout_pdr_fallback_and_recovery(sim_demo: Path, driver: Drive,
     assert sig[i59] > 2.0 * sig[i40]
     err = np.linalg.norm(e, axis=1)
     assert err[gap].max() < 4.0  # PDR over ~24 m of walking, 6 checkpoint stops
-    # after VIO and the fixes return, the filter recovers
+    # after VIO and the fixes return (66 s, every 4 s), the filter recovers: at once if the
+    # first fix passes the gate, at the latest when `reacquire_after_rejections` of them
+    # agreed (PDR's error after the 20 s gap is ~2.5 m, at the gate's edge: 3.5 sigma)
     assert comp.fusion.counts["vio_gaps"] == 1
-    late = rel > 75 * S
+    n_re = comp.config["reacquire_after_rejections"]
+    late = rel > (66 + 4 * (n_re - 1) + 2) * S
     assert float(np.max(err[late])) < 0.5
     nees = np.array([e[i] @ np.linalg.solve(c[i], e[i]) for i in np.nonzero(late)[0][::30]])
     assert float(np.mean(nees)) < 6.0
