@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -173,7 +174,23 @@ class Candidate:
     votes: int = 0
     fresh: int = 0  # detections with reliability weight >= FRESH_WEIGHT ...
     fresh_inliers: int = 0  # ... and how many of them are inliers
-    cov_fix: FloatArray | None = None  # (4, 4) the covariance a fix publishes (see refine)
+    fix_args: tuple[Any, ...] | None = None  # what `cov_fix` is computed from (refine)
+
+    @cached_property
+    def cov_fix(self) -> FloatArray | None:
+        """(4, 4) the covariance a fix publishes (`_published_cov_sc`), None without
+        `fix_args`; computed once, when first asked for."""
+        if self.fix_args is None:
+            return None
+        a_cov, prior_sc, null_thr, rows, chi2_red, dsc, drift_m, inv_d, similarity = \
+            self.fix_args
+        f = a_cov.shape[0]
+        out = np.zeros((4, 4))
+        out[:f, :f] = inv_d @ _published_cov_sc(a_cov, prior_sc, null_thr, rows, chi2_red,
+                                                dsc, drift_m) @ inv_d
+        if not similarity:
+            out[3, 3] = 1e-12
+        return out
 
     @property
     def fresh_fraction(self) -> float:
@@ -780,21 +797,20 @@ def refine_many(
             continue
         cov = np.zeros((4, 4))
         cov_b = np.zeros((4, 4))
-        cov_f = np.zeros((4, 4))
         cov[:f, :f] = inv_d @ np.linalg.inv(a_tot[c]) @ inv_d
         lam, vec = np.linalg.eigh(a_s[c])
         lam_b = np.where(lam >= null_thr, lam, 1.0 / UNCONSTRAINED_VAR)
         cov_b[:f, :f] = inv_d @ ((vec / lam_b) @ vec.T) @ inv_d
-        # the published covariance: the same split on the information it keeps
-        cov_f[:f, :f] = inv_d @ _published_cov_sc(a_cov[c], prior_sc, null_thr,
-                                                  last_rows[c], chi2_red[c], dsc,
-                                                  dets.drift_m) @ inv_d
         if not cfg.similarity:
-            cov[3, 3] = cov_b[3, 3] = cov_f[3, 3] = 1e-12
+            cov[3, 3] = cov_b[3, 3] = 1e-12
+        # the published covariance: computed when asked for (a fix; most candidates of a
+        # global search are never published)
+        fix_args = (a_cov[c], prior_sc, null_thr, last_rows[c], chi2_red[c], dsc,
+                    dets.drift_m, inv_d, cfg.similarity)
         out.append(Candidate(xs[c], cov, cov_b, n_inl, float((qual[c] * dets.weight).sum()),
                              assoc[c].copy(), float(dets.weight[inl_mask].sum()), null_dims[c],
                              float(chi2_red[c]), int(votes[c]), int(fresh.sum()),
-                             int((fresh & inl_mask).sum()), cov_f))
+                             int((fresh & inl_mask).sum()), fix_args))
     return out
 
 
