@@ -149,11 +149,15 @@ class ComponentNode(Node):
         self._seq = 0
         self._last_arrival = time.monotonic()
         if self._reorder_ns > 0 or component_cls.wait_for:
-            # a steady-clock timer: it runs when sim time stands still
+            # a steady-clock timer: it runs when sim time stands still. A reorder window
+            # is released every 10 ms; held followers only wait for a leader that stopped
+            # (at most `wait_for_max_s`), so 0.1 s does there (each wake-up of an rclpy
+            # executor costs a fraction of a millisecond of CPU the other nodes want)
             from rclpy.clock import Clock, ClockType
 
             steady = Clock(clock_type=ClockType.STEADY_TIME)
-            self.create_timer(0.01, self._release_due, clock=steady)
+            period = 0.01 if self._reorder_ns > 0 else 0.1
+            self.create_timer(period, self._release_due, clock=steady)
         self._publish(self.component.start(self._now_ns()))
         self.get_logger().info(
             f"up: inputs {sorted(component_cls.inputs)} outputs {sorted(component_cls.outputs)}"
