@@ -349,6 +349,11 @@ class PdrFusionComponent(Component):
     # the filters depend on the order of IMU, magnetometer, VIO and fix messages: live,
     # take them in stamp order as offline does
     reorder_window_s = 0.05
+    # the heading filter must see the IMU and the magnetometer in stamp order (its
+    # hard-iron pairs integrate the gyro between two magnetometer samples): a magnetometer
+    # sample waits until the IMU has passed its stamp, whatever order the two topics
+    # arrive in (live, across the reorder window, under load)
+    wait_for = {MAG: IMU}
 
     def __init__(self, values: Mapping[str, Any] | None = None,
                  types: msgs.MsgTypes = msgs.ROSBAGS) -> None:

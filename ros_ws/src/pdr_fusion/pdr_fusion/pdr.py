@@ -72,10 +72,6 @@ class Step:
     index: int
 
 
-MAG_HOLD_NS = 500_000_000
-"""Longest wait of a magnetometer sample for the IMU to catch up with it (ns)."""
-
-
 class PdrEngine:
     """IMU + magnetometer in, steps and a pdr_odom pose out (module docstring)."""
 
@@ -98,16 +94,10 @@ class PdrEngine:
         self._hist: deque[tuple[float, float]] = deque()  # (t_s, psi) for step headings
         self.last_gyro: Vec3 | None = None
         self.last_mag: MagResult | None = None
-        # magnetometer samples newer than the last IMU sample, applied once the IMU has
-        # caught up to their stamps: the heading filter sees both streams in stamp order
-        # even when they arrive out of order across topics (live, under load)
-        self._mag_held: deque[tuple[int, Vec3]] = deque()
 
     # ------------------------------------------------------------------ inputs
     def imu(self, t_ns: int, accel: Vec3, gyro: Vec3 | None) -> list[Step]:
         """One IMU sample (specific force m/s^2, angular rate rad/s or None)."""
-        while self._mag_held and self._mag_held[0][0] < t_ns:
-            self._apply_mag(*self._mag_held.popleft())
         if self._t0_ns is None:
             self._t0_ns = t_ns
         dt = 0.0 if self._t_imu is None else max(0.0, (t_ns - self._t_imu) * 1e-9)
@@ -137,17 +127,9 @@ class PdrEngine:
                 if self.heading.initialized]
 
     def mag(self, t_ns: int, field_t: Vec3) -> MagResult | None:
-        """One magnetometer sample (tesla, body frame). A sample newer than the last IMU
-        sample waits for the IMU to pass its stamp (None is returned then), at most
-        `MAG_HOLD_NS` behind the newest magnetometer sample (the IMU may have stopped)."""
-        if self._t_imu is None or t_ns > self._t_imu:
-            self._mag_held.append((t_ns, field_t))
-            while self._mag_held and t_ns - self._mag_held[0][0] > MAG_HOLD_NS:
-                self._apply_mag(*self._mag_held.popleft())
-            return None
-        return self._apply_mag(t_ns, field_t)
-
-    def _apply_mag(self, t_ns: int, field_t: Vec3) -> MagResult | None:
+        """One magnetometer sample (tesla, body frame). Feed the IMU and the magnetometer
+        in stamp order (the component does: `/imu/mag` waits for `/imu/data`): the
+        hard-iron pairs integrate the gyro between two magnetometer samples."""
         if self._t0_ns is None or not self.gravity.initialized:
             return None
         self.has_mag = True

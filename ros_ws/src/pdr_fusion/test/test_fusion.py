@@ -415,3 +415,49 @@ def test_reacquiring_from_plane_fixes_restarts_with_their_offset_uncertainty() -
     assert f.x[PX] == pytest.approx(5.0)
     assert f.P[PX, BX] == pytest.approx(-cfg.plane_bias_sigma_m**2)
     assert f.P[PX, PX] >= cfg.plane_bias_sigma_m**2
+
+
+def test_magnetometer_ahead_of_the_imu_waits_for_it() -> None:
+    """Live, /imu/mag can be handled before /imu/data samples stamped earlier (two topics,
+    one reorder window): the component hands each magnetometer sample to the heading
+    filter once the IMU has passed its stamp (`wait_for`), so the heading is the same as
+    with the streams merged in stamp order. Feeding the mag samples 0.2 s early (a burst
+    of IMU late) gives the same heading, sample for sample."""
+    rng = np.random.default_rng(8)
+    dt = 0.01
+    n = 3000
+    g = 9.80665
+    field = np.array([0.0, 22e-6, -43e-6])
+    t_ns = (np.arange(n) * dt * 1e9).astype(np.int64) + 5_000_000  # mag/IMU stamps differ
+    rate = 0.3 * np.sin(np.arange(n) * dt * 0.5)
+    yaw = np.cumsum(rate) * dt
+    imus = [msgs.imu(int(t), "base_link",
+                     (0.05 * rng.standard_normal(), 0.05 * rng.standard_normal(), g),
+                     (0.0, 0.0, float(r + 1e-3 * rng.standard_normal())),
+                     np.eye(3) * 1e-3, np.eye(3) * 1e-6) for t, r in zip(t_ns, rate)]
+    mags = []
+    for k in range(0, n, 2):
+        c, s = math.cos(yaw[k]), math.sin(yaw[k])
+        tm = int(t_ns[k]) + 3_000_000
+        mags.append((tm, msgs.magnetic_field(
+            tm, "base_link", (c * field[0] + s * field[1], -s * field[0] + c * field[1],
+                              field[2]), np.eye(3) * 1e-14)))
+
+    def run(lead_ns: int) -> list[float]:
+        comp = fusion()
+        events = [(int(t), 0, i) for i, t in enumerate(t_ns)]
+        events += [(t - lead_ns, 1, j) for j, (t, _) in enumerate(mags)]  # arrival order
+        events.sort()
+        psi = []
+        for _, kind, i in events:
+            if kind == 0:
+                comp.receive("/imu/data", int(t_ns[i]), imus[i])
+                h = comp.pdr.heading
+                psi.append(h.psi if h.initialized else math.nan)
+            else:
+                comp.receive("/imu/mag", *mags[i])
+        return psi
+
+    in_order, early = run(0), run(200_000_000)
+    assert sum(math.isfinite(p) for p in in_order) > 2000
+    assert np.allclose(in_order, early, equal_nan=True, atol=1e-12)
