@@ -59,42 +59,56 @@ class GravityFilter:
         self.max_gap_s = float(max_gap_s)
         self.accel_gate = float(accel_gate)
         self.min_samples = int(min_samples)
-        self.up_base: FloatArray | None = None
+        self._g: tuple[float, float, float] | None = None  # the up direction
         self.stamp_ns: int | None = None
         self._n = 0
 
     @property
     def ready(self) -> bool:
-        return self.up_base is not None and self._n >= self.min_samples
+        return self._g is not None and self._n >= self.min_samples
 
     def update(self, stamp_ns: int, accel: FloatArray, gyro: FloatArray | None) -> None:
         """One IMU sample: specific force (m/s^2, base_link) and angular rate (rad/s) or
-        None when the IMU has no gyro. Non-finite samples are ignored."""
-        f = np.asarray(accel, dtype=np.float64)
-        if not np.all(np.isfinite(f)):
+        None when the IMU has no gyro. Non-finite samples are ignored. Runs at the IMU
+        rate, so on three floats rather than 3-element arrays (numpy's per-call overhead
+        was most of its cost): the same operations in the same order."""
+        fx, fy, fz = (float(v) for v in accel)
+        norm = math.sqrt(fx * fx + fy * fy + fz * fz)
+        if not math.isfinite(norm):
             return
-        norm = float(np.linalg.norm(f))
         if self.stamp_ns is not None and stamp_ns <= self.stamp_ns:
             return  # out of order or repeated
         dt = 0.0 if self.stamp_ns is None else (stamp_ns - self.stamp_ns) * 1e-9
-        if self.up_base is None or dt > self.max_gap_s:
-            self.up_base, self._n = None, 0
-        g = self.up_base
-        if g is not None and gyro is not None and np.all(np.isfinite(gyro)):
-            g = g + np.cross(g, np.asarray(gyro, dtype=np.float64)) * dt  # dg/dt = g x w
-            g /= float(np.linalg.norm(g))
+        if self._g is None or dt > self.max_gap_s:
+            self._g, self._n = None, 0
+        g = self._g
+        if g is not None and gyro is not None:
+            wx, wy, wz = (float(v) for v in gyro)
+            if math.isfinite(wx) and math.isfinite(wy) and math.isfinite(wz):
+                gx, gy, gz = g  # dg/dt = g x w
+                gx, gy, gz = (gx + (gy * wz - gz * wy) * dt, gy + (gz * wx - gx * wz) * dt,
+                              gz + (gx * wy - gy * wx) * dt)
+                n = math.sqrt(gx * gx + gy * gy + gz * gz)
+                g = (gx / n, gy / n, gz / n)
         self.stamp_ns = int(stamp_ns)
         if not abs(norm - GRAVITY_MPS2) <= self.accel_gate * GRAVITY_MPS2:
-            self.up_base = g
+            self._g = g
             return
-        meas = f / norm
+        mx, my, mz = fx / norm, fy / norm, fz / norm
         self._n += 1
         if g is None:
-            self.up_base = meas
+            self._g = (mx, my, mz)
             return
-        alpha = max(dt / self.tau_s, 1.0 / self._n) if self.tau_s > 0 else 1.0
-        g = g + min(alpha, 1.0) * (meas - g)  # g <- g + a (f/|f| - g)
-        self.up_base = g / float(np.linalg.norm(g))
+        alpha = min(max(dt / self.tau_s, 1.0 / self._n) if self.tau_s > 0 else 1.0, 1.0)
+        gx, gy, gz = g[0] + alpha * (mx - g[0]), g[1] + alpha * (my - g[1]), \
+            g[2] + alpha * (mz - g[2])  # g <- g + a (f/|f| - g)
+        n = math.sqrt(gx * gx + gy * gy + gz * gz)
+        self._g = (gx / n, gy / n, gz / n)
+
+    @property
+    def up_base(self) -> FloatArray | None:
+        """The current up direction in base_link (unit), None before the first sample."""
+        return None if self._g is None else np.array(self._g)
 
     def up_at(self, stamp_ns: int) -> FloatArray | None:
         """The up direction for a measurement at `stamp_ns`, or None when the filter is not
@@ -186,12 +200,15 @@ class HeadingTracker:
         dt = (stamp_ns - self.stamp_ns) * 1e-9
         if dt <= 0.0:
             return
-        w = np.asarray(gyro, dtype=np.float64) * dt
-        th = float(np.linalg.norm(w))
-        if th > 1e-12:  # Exp(w dt), Rodrigues
-            k = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]]) / th
-            self.r_map_base = self.r_map_base @ (np.eye(3) + math.sin(th) * k
-                                                 + (1.0 - math.cos(th)) * (k @ k))
+        wx, wy, wz = (float(v) * dt for v in gyro)
+        th = math.sqrt(wx * wx + wy * wy + wz * wz)
+        if th > 1e-12:  # Exp(w dt) = I + sin(th) K + (1 - cos(th)) K^2, K = [w / th]x
+            x, y, z = wx / th, wy / th, wz / th
+            s, c1 = math.sin(th), 1.0 - math.cos(th)  # K^2 = k k' - I
+            self.r_map_base = self.r_map_base @ np.array([
+                [1.0 - c1 * (y * y + z * z), c1 * x * y - s * z, c1 * x * z + s * y],
+                [c1 * x * y + s * z, 1.0 - c1 * (x * x + z * z), c1 * y * z - s * x],
+                [c1 * x * z - s * y, c1 * y * z + s * x, 1.0 - c1 * (x * x + y * y)]])
         self.sigma_rad += self.drift * dt
         self.stamp_ns = stamp_ns
 

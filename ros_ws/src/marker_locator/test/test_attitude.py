@@ -61,6 +61,61 @@ def test_gravity_filter_restarts_after_a_gap() -> None:
     assert up is not None and np.allclose(up, [1.0, 0.0, 0.0], atol=1e-9)
 
 
+def test_gravity_filter_and_tracker_match_the_matrix_formulas() -> None:
+    """The per-sample updates run on floats; a second computation with the array
+    formulas (np.cross, Rodrigues with K @ K) on random samples, a jolt, non-finite values
+    and a gap included, gives the same up direction and rotation."""
+    rng = np.random.default_rng(3)
+    f = GravityFilter(tau_s=0.8, max_gap_s=0.5, accel_gate=0.5, min_samples=5)
+    tr = HeadingTracker(drift_rad_per_s=0.01, max_age_s=100.0, max_gap_s=0.5)
+    tr.update(0, 0, rotmat_from_rpy(0.1, -0.2, 0.3), 0.3, 0.01, R_BASE_CAMERA_DEFAULT)
+    g_ref: np.ndarray | None = None
+    r_ref = rotmat_from_rpy(0.1, -0.2, 0.3)
+    n = 0
+    t_prev = None
+    t = 0
+    for i in range(400):
+        t += NS // 100 if i != 200 else NS  # one 1 s gap
+        acc = rng.normal(0.0, 1.0, 3) + [0.0, 0.0, GRAVITY_MPS2]
+        if i % 37 == 5:
+            acc = acc + [6.0, 0.0, 0.0]  # a jolt: not blended
+        gyro = rng.normal(0.0, 0.7, 3)
+        if i % 53 == 7:
+            gyro[1] = math.nan
+        f.update(t, acc, gyro)
+        tr.on_gyro(t, gyro)
+        # reference: the filter's equations on arrays
+        dt = 0.0 if t_prev is None else (t - t_prev) * 1e-9
+        t_prev = t
+        if g_ref is None or dt > 0.5:
+            g_ref, n = None, 0
+        g = g_ref
+        if g is not None and np.all(np.isfinite(gyro)):
+            g = g + np.cross(g, gyro) * dt
+            g = g / np.linalg.norm(g)
+        norm = float(np.linalg.norm(acc))
+        if abs(norm - GRAVITY_MPS2) <= 0.5 * GRAVITY_MPS2:
+            n += 1
+            g = acc / norm if g is None else g + min(max(dt / 0.8, 1.0 / n), 1.0) * (
+                acc / norm - g)
+            g = g / np.linalg.norm(g)
+        g_ref = g
+        assert f.up_base is not None and g_ref is not None
+        assert np.allclose(f.up_base, g_ref, atol=1e-12)
+        if r_ref is not None and tr.r_map_base is not None and i < 200:
+            w = gyro * 0.01
+            th = float(np.linalg.norm(w))
+            k = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]]) / th
+            r_ref = r_ref @ (np.eye(3) + math.sin(th) * k + (1.0 - math.cos(th)) * (k @ k))
+            assert np.allclose(tr.r_map_base, r_ref, atol=1e-12)
+        if i < 200 and not np.all(np.isfinite(gyro)):
+            assert tr.r_map_base is None  # a non-finite rate ends the track
+            r_ref = None
+    assert tr.r_map_base is None and f.ready
+    f.update(t + 1, [math.inf, 0.0, 0.0], None)  # ignored
+    assert f.stamp_ns == t
+
+
 @pytest.mark.parametrize("types", [msgs.ROSBAGS, msgs.RCLPY], ids=["rosbags", "rclpy"])
 def test_imu_adapter_flags(types: msgs.MsgTypes) -> None:
     m = msgs.imu(5, "base_link", (0.1, 0.2, 9.8), None, np.eye(3) * 1e-3, types=types)
