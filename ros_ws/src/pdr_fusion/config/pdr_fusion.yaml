@@ -225,6 +225,14 @@ pdr_fusion:
     # Correlation time of that error (s; first-order Gauss-Markov). Default: 30.0. Range:
     # 0.1 .. 1000000.0. [ADVANCED]
     plane_bias_time_s: 30.0
+    # Steady-state sigma of VIO's slowly varying position error per metre walked (scale
+    # error, slow drift), a state of the filter: learnt while fixes come, it keeps
+    # correcting VIO's displacement between them (a 2D vector, m/m; 0: none). Default:
+    # 0.02. Range: 0.0 .. 1.0. [ADVANCED]
+    vio_drift_sigma: 0.02
+    # Correlation time of that error (s; first-order Gauss-Markov). Default: 25.0. Range:
+    # 0.1 .. 1000000.0. [ADVANCED]
+    vio_drift_time_s: 25.0
     # This many consecutive, mutually consistent rejected fixes of one source restart the
     # position from them (0: never). Default: 5. Range: 0 .. 1000. [ADVANCED]
     reacquire_after_rejections: 5

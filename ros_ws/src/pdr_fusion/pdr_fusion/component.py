@@ -186,6 +186,12 @@ PARAMS: tuple[ParamSpec, ...] = (
        "metres) (m; 0: none)", 0.0, 100.0),
     _p("plane_bias_time_s", 30.0, "correlation time of that error (s; first-order "
        "Gauss-Markov)", 0.1, 1e6),
+    _p("vio_drift_sigma", 0.02, "steady-state sigma of VIO's slowly varying position "
+       "error per metre walked (scale error, slow drift), a state of the filter: learnt while "
+       "fixes come, it keeps correcting VIO's displacement between them (a 2D vector, m/m; "
+       "0: none)", 0.0, 1.0),
+    _p("vio_drift_time_s", 25.0, "correlation time of that error (s; first-order "
+       "Gauss-Markov)", 0.1, 1e6),
     _p("reacquire_after_rejections", 5, "this many consecutive, mutually consistent "
        "rejected fixes of one source restart the position from them (0: never)", 0, 1000),
     _p("reacquire_quiet_s", 10.0, "no restart from a source while another source had a "
@@ -300,6 +306,8 @@ def build_configs(cfg: Mapping[str, Any]) -> tuple[PdrConfig, FusionConfig]:
         fix_max_cov_scale=cfg["fix_max_cov_scale"],
         plane_bias_sigma_m=cfg["plane_bias_sigma_m"],
         plane_bias_time_s=cfg["plane_bias_time_s"],
+        vio_drift_sigma=cfg["vio_drift_sigma"],
+        vio_drift_time_s=cfg["vio_drift_time_s"],
         gate_prob_plane_matcher=cfg["gate_prob_plane_matcher"],
         gate_prob_marker_locator=cfg["gate_prob_marker_locator"],
         gate_prob_relocalization=cfg["gate_prob_relocalization"],
@@ -516,9 +524,10 @@ class PdrFusionComponent(Component):
         return [] if peeked else self._odom_out(t) + self._m2o_out(t, pose)
 
     def _m2o_out(self, t: int, pose: VioPose) -> list[Output]:
-        """/localization/map_to_odom at `t` from the correction as it stands. It is the same
-        before and after a VIO delta (p and p_vio move together); only fixes change it."""
-        m2o = self.fusion.map_to_odom()
+        """/localization/map_to_odom at `t` from the correction as it stands at `pose`
+        (a VIO delta moves p and p_vio together, apart from the drift v |d|, which
+        `FusionFilter.map_to_odom` includes)."""
+        m2o = self.fusion.map_to_odom(pose)
         if m2o is None or not self.fusion.vio_fresh(t):
             return []
         tr = adapters.transform(t, self.config["map_frame"], self.config["odom_frame"],

@@ -3,7 +3,7 @@ every absolute fix.
 
 State (all in `map`):
 
-    x = [p_x, p_y, theta, delta, b_L, mu, b_x, b_y]
+    x = [p_x, p_y, theta, delta, b_L, mu, b_x, b_y, v_x, v_y]
 
 * p: the device (base_link) position (m);
 * theta: yaw of the map <- odom rotation (rad): device yaw in map = yaw_vio + theta, and
@@ -15,7 +15,11 @@ State (all in `map`):
 * b = (b_x, b_y): the plane matcher's slowly varying error (m): its fixes come from the
   same planes for tens of metres, so their errors are one offset shared over that time,
   not independent noise (four old walls 0.5 m off give 0.5 m off fixes for a minute);
-  a first-order Gauss-Markov process, b' = e^(-dt/tau_b) b, steady-state sigma s_b.
+  a first-order Gauss-Markov process, b' = e^(-dt/tau_b) b, steady-state sigma s_b;
+* v = (v_x, v_y): VIO's slowly varying error per metre walked (m/m): a scale error and
+  slow drift make VIO's displacements off by a vector that changes over tens of metres,
+  not by white noise; learnt while fixes come, it keeps correcting the displacements
+  between them. Gauss-Markov like b (tau_v, steady-state sigma s_v).
 
 Prediction (the motion model) comes from whichever input covers the time:
 
@@ -23,8 +27,8 @@ Prediction (the motion model) comes from whichever input covers the time:
   displacement d_odom, rotated into map by theta ("use pose differences": VIO's absolute
   covariance grows without bound and is not used as a measurement):
 
-      p <- p + R(theta) d_odom                                                      (1)
-      F = I + dR(theta)/dtheta d_odom e_theta'
+      p <- p + R(theta) d_odom + v |d_odom|                                         (1)
+      F = I + dR(theta)/dtheta d_odom e_theta' + |d_odom| (e_px e_vx' + e_py e_vy')
       Q_p = (q_d |d_odom| + q_t dt + (sigma_2 - sigma_1)^2) I2   (VIO drift density per
             metre and per second, plus the growth of VIO's own reported sigma)
       Q_theta = q_theta dt + (k_turn |d_yaw|)^2
@@ -36,10 +40,10 @@ Prediction (the motion model) comes from whichever input covers the time:
       F: dp/db_L = phi [cos a, sin a], dp/ddelta = dp/dmu = phi (L_k + b_L) [-sin a, cos a]
       Q_p = R(a) diag(phi (s_L^2 + (k_L L)^2), phi (L s_psi)^2) R(a)'
 
-* time: random walks of theta, delta, b_L and mu, the decay of b
-  (F_b = e^(-dt/tau_b), Q_b = s_b^2 (1 - e^(-2 dt/tau_b))); with neither VIO nor IMU the position
-  grows by the "blind" random walk (a pedestrian could be walking anywhere), with IMU but
-  no steps by the small "still" random walk.
+* time: random walks of theta, delta, b_L and mu, the decay of b and v
+  (F_b = e^(-dt/tau_b), Q_b = s_b^2 (1 - e^(-2 dt/tau_b)), likewise v); with neither VIO
+  nor IMU the position grows by the "blind" random walk (a pedestrian could be walking
+  anywhere), with IMU but no steps by the small "still" random walk.
 
 Measurements (each is a filterpy EKF update, Joseph form):
 
@@ -76,8 +80,8 @@ from indoorloc_core.geometry import wrap_angle
 
 FloatArray = NDArray[np.float64]
 
-PX, PY, TH, DL, BL, MU, BX, BY = range(8)
-DIM = 8
+PX, PY, TH, DL, BL, MU, BX, BY, VX, VY = range(10)
+DIM = 10
 #: the source whose fixes carry the slowly varying offset b
 BIASED_SOURCE = "plane_matcher"
 SOURCES = ("plane_matcher", "marker_locator", "relocalization")
@@ -123,6 +127,8 @@ class FusionConfig:
     fix_max_cov_scale: float = 100.0
     plane_bias_sigma_m: float = 0.2
     plane_bias_time_s: float = 30.0
+    vio_drift_sigma: float = 0.02
+    vio_drift_time_s: float = 25.0
     gate_prob_plane_matcher: float = 0.999
     gate_prob_marker_locator: float = 0.999
     gate_prob_relocalization: float = 0.999
@@ -216,6 +222,7 @@ class FusionFilter:
         self.ekf.x = np.zeros(DIM)
         self.ekf.P = np.eye(DIM)
         self.ekf.P[BX, BX] = self.ekf.P[BY, BY] = self.config.plane_bias_sigma_m**2
+        self.ekf.P[VX, VX] = self.ekf.P[VY, VY] = self.config.vio_drift_sigma**2
         self.initialized = False
         self.theta_valid = False
         self.delta_valid = False
@@ -331,6 +338,12 @@ class FusionFilter:
             x[BX] *= phi
             x[BY] *= phi
             q[BX] = q[BY] = c.plane_bias_sigma_m**2 * (1.0 - phi * phi)
+        if c.vio_drift_time_s > 0.0:  # v <- e^(-dt/tau_v) v, the same first-order process
+            phi = math.exp(-dt / c.vio_drift_time_s)
+            F[VX, VX] = F[VY, VY] = phi
+            x[VX] *= phi
+            x[VY] *= phi
+            q[VX] = q[VY] = c.vio_drift_sigma**2 * (1.0 - phi * phi)
         self._predict(x, F, np.diag(q))
         self._record(t_ns)
 
@@ -408,11 +421,12 @@ class FusionFilter:
         th = float(self.x[TH])
         rd = _rot(th) @ d
         x = self.x.copy()
-        x[PX] += rd[0]  # p <- p + R(theta) d_odom   (1)
-        x[PY] += rd[1]
+        x[PX] += rd[0] + x[VX] * dist  # p <- p + R(theta) d_odom + v |d_odom|   (1)
+        x[PY] += rd[1] + x[VY] * dist
         F = np.eye(DIM)
         dr = np.array([[-math.sin(th), -math.cos(th)], [math.cos(th), -math.sin(th)]]) @ d
         F[PX, TH], F[PY, TH] = dr[0], dr[1]
+        F[PX, VX] = F[PY, VY] = dist
         growth = max(pose.sigma_xy - prev.sigma_xy, 0.0)
         qp = (c.vio_pos_noise_m_per_sqrt_m**2 * dist + c.vio_pos_noise_m_per_sqrt_s**2 * dt
               + growth**2)
@@ -767,8 +781,9 @@ class FusionFilter:
         return FixResult("initialized")
 
     def _init_bias(self, P: FloatArray, source: str) -> None:
-        """b starts at 0 with its steady-state variance; a position taken from a biased
-        fix (p = z - b) carries that variance too, anti-correlated with b."""
+        """b and v start at 0 with their steady-state variances; a position taken from a
+        biased fix (p = z - b) carries b's variance too, anti-correlated with b."""
+        P[VX, VX] = P[VY, VY] = self.config.vio_drift_sigma**2
         v = self.config.plane_bias_sigma_m**2
         P[BX, BX] = P[BY, BY] = v
         if source == BIASED_SOURCE:
@@ -815,7 +830,8 @@ class FusionFilter:
     def pose(self, vio: VioPose | None, pdr: PdrHeading | None,
              vio_yaw_var: float) -> tuple[float, float, float, FloatArray] | None:
         """(x, y, yaw, 3x3 covariance of x, y, yaw) in map, or None before the first fix
-        or when no yaw source is valid."""
+        or when no yaw source is valid; with VIO, the position at `vio` (`preview`: a pose
+        published at its arrival, before the filter has applied it)."""
         if not self.initialized:
             return None
         x, P = self.x, self.P
@@ -830,13 +846,47 @@ class FusionFilter:
         idx = [PX, PY, j]
         cov = P[np.ix_(idx, idx)].copy()
         cov[2, 2] += extra
-        return float(x[PX]), float(x[PY]), yaw, cov
+        ahead = self.preview(vio) if vio is not None and j == TH else None
+        px, py = ahead if ahead is not None else (float(x[PX]), float(x[PY]))
+        return px, py, yaw, cov
 
-    def map_to_odom(self) -> tuple[float, float, float] | None:
-        """(t_x, t_y, theta) of map -> odom: p_map = R(theta) p_odom + t."""
+    def preview(self, pose: VioPose) -> tuple[float, float] | None:
+        """The position at a VIO pose not yet applied, as `vio()` will move it (1) without
+        its noise: p + R(theta) d_odom + v |d_odom| from the last applied pose; the position
+        itself at that pose; None when the pose would not be applied as a delta (a gap, a
+        jump, no VIO-driven filter)."""
+        prev = self.vio_last
+        if not self.initialized or not self.theta_valid or prev is None:
+            return None
+        x = self.x
+        dt = (pose.t_ns - prev.t_ns) * 1e-9
+        if dt == 0.0:
+            return float(x[PX]), float(x[PY])
+        c = self.config
+        d = np.array([pose.x - prev.x, pose.y - prev.y])
+        dist = float(np.hypot(d[0], d[1]))
+        if (dt < 0.0 or dt > c.vio_timeout_s or dist > c.vio_max_speed_mps * dt + 0.05
+                or abs(float(wrap_angle(pose.yaw - prev.yaw))) > c.vio_max_yaw_rate_rps * dt
+                + 0.1):
+            return None
+        rd = _rot(float(x[TH])) @ d
+        # v as `advance` will have decayed it to the pose's time
+        ahead_s = 0.0 if self.t_ns is None else max((pose.t_ns - self.t_ns) * 1e-9, 0.0)
+        phi = math.exp(-ahead_s / c.vio_drift_time_s) if c.vio_drift_time_s > 0.0 else 1.0
+        return (float(x[PX] + rd[0] + phi * x[VX] * dist),
+                float(x[PY] + rd[1] + phi * x[VY] * dist))
+
+    def map_to_odom(self, pose: VioPose | None = None) -> tuple[float, float, float] | None:
+        """(t_x, t_y, theta) of map -> odom: p_map = R(theta) p_odom + t; at the last
+        applied VIO pose, or at `pose` (not yet applied, see `preview`) when given."""
         if not self.initialized or not self.theta_valid or self.vio_last is None:
             return None
         th = float(self.x[TH])
         v = self.vio_last
+        p = (float(self.x[PX]), float(self.x[PY]))
+        if pose is not None:
+            ahead = self.preview(pose)
+            if ahead is not None:
+                v, p = pose, ahead
         r = _rot(th) @ np.array([v.x, v.y])
-        return float(self.x[PX] - r[0]), float(self.x[PY] - r[1]), th
+        return float(p[0] - r[0]), float(p[1] - r[1]), th

@@ -340,8 +340,8 @@ def test_a_biased_plane_source_is_learnt_as_its_offset(
 def test_vio_sample_outputs_are_published_at_its_arrival(sim_demo: Path, driver: Drive) -> None:
     """`peek` (ahead of the node's reorder window) publishes both /localization/odom and
     /localization/map_to_odom for a VIO sample; `handle` of the same sample then publishes
-    neither again, and the correction peek gave is the one the filter holds after the
-    sample (a VIO delta moves p and p_vio together)."""
+    neither again, and the correction and position peek gave are the ones the filter holds
+    after the sample (a VIO delta moves p and p_vio together, plus the drift v |d|)."""
     from indoorloc_core import bagio
 
     comp = fusion()
@@ -361,6 +361,10 @@ def test_vio_sample_outputs_are_published_at_its_arrival(sim_demo: Path, driver:
     assert after is not None
     t = tf.transform.translation
     assert (t.x, t.y) == pytest.approx(after[:2], abs=1e-9)
+    # and the pose is the one at this sample, not at the one before
+    odom = next(o.msg for o in peeked if o.topic == "/localization/odom")
+    p = odom.pose.pose.position
+    assert (p.x, p.y) == pytest.approx((comp.fusion.x[0], comp.fusion.x[1]), abs=1e-9)
 
 
 def test_samples_peeked_ahead_of_the_window_are_published_once(sim_demo: Path,
@@ -461,3 +465,48 @@ def test_magnetometer_ahead_of_the_imu_waits_for_it() -> None:
     in_order, early = run(0), run(200_000_000)
     assert sum(math.isfinite(p) for p in in_order) > 2000
     assert np.allclose(in_order, early, equal_nan=True, atol=1e-12)
+
+
+def test_vio_scale_error_is_learnt_and_carried_through_a_fix_gap() -> None:
+    """VIO that measures 3 % short (a scale error: off by a vector per metre walked),
+    walking straight in four directions: with a fix a second for 60 s the filter learns it
+    as v, and over the next 15 m without fixes it keeps correcting the VIO displacement
+    with it (v decays with its correlation time, so part of it only). The error at the end
+    is within the filter's own 3 sigma, and on average well under what the same filter
+    without the state (`vio_drift_sigma: 0`) has, which lets the whole drift through."""
+    from pdr_fusion.fusion import PX, PY, VX, VY, Fix, FusionConfig, FusionFilter, VioPose
+
+    def run(cfg: FusionConfig, heading: float) -> tuple[FusionFilter, np.ndarray, np.ndarray]:
+        u = np.array([math.cos(heading), math.sin(heading)])
+        drift = 0.03 * u  # per metre walked, what VIO misses
+        f = FusionFilter(cfg)
+        v_learnt = np.zeros(2)
+        rng = np.random.default_rng(5)
+        speed, dt = 1.0, 0.1  # 1 m/s, VIO at 10 Hz
+        odom, true = np.zeros(2), np.zeros(2)
+        for k in range(751):
+            t_s = k * dt
+            if k:
+                true = true + speed * dt * u
+                odom = odom + speed * dt * (u - drift)
+            f.vio(VioPose(int(t_s * 1e9), float(odom[0]), float(odom[1]), 0.0, heading,
+                          heading, 0.01), None, False)
+            if k % 10 == 0 and t_s <= 60.0:  # a fix a second for 60 s, then none for 15 s
+                z = true + rng.normal(0.0, 0.05, 2)
+                fx = Fix(int(t_s * 1e9), float(z[0]), float(z[1]), 0.0, heading,
+                         np.eye(2) * 0.05**2, math.radians(1.0) ** 2, math.inf)
+                f.fix("marker_locator", fx, None, 0.0, int(t_s * 1e9), False)
+                v_learnt = np.array([f.x[VX], f.x[VY]])
+        return f, float(v_learnt @ drift / (drift @ drift)), np.array([f.x[PX], f.x[PY]]) - true
+
+    ratios = []
+    for heading_deg in (0.0, 90.0, 200.0, -110.0):
+        heading = math.radians(heading_deg)
+        f, learnt, err = run(FusionConfig(), heading)
+        assert 0.3 <= learnt <= 1.2, (heading_deg, learnt)  # shrunk by its prior
+        cov = f.P[np.ix_([PX, PY], [PX, PY])]
+        assert float(err @ np.linalg.solve(cov, err)) < chi2.ppf(0.997, 2)
+        _, _, err0 = run(FusionConfig(vio_drift_sigma=0.0), heading)
+        assert float(np.hypot(*err0)) > 0.8 * 15.0 * 0.03  # all of the drift
+        ratios.append(float(np.hypot(*err) / np.hypot(*err0)))
+    assert max(ratios) < 0.95 and float(np.mean(ratios)) < 0.75, ratios
