@@ -27,6 +27,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from collections.abc import Callable, Mapping
+from dataclasses import replace
 from typing import Any
 
 from indoorloc_core import msgs
@@ -265,7 +266,9 @@ class MarkerLocatorComponent(Component):
 
     def _wait(self, frames: list[Frame]) -> None:
         for fr in frames:
-            self._waiting.append(fr)
+            # detection needs no IMU context: done now, while the frame waits for it
+            self._waiting.append(replace(fr, detections=tuple(
+                self.locator.detector.detect(fr.gray))))
         self._waiting.sort(key=lambda f: f.stamp_ns)
 
     def _pump(self, now_ns: int) -> list[Output]:
@@ -325,7 +328,8 @@ class MarkerLocatorComponent(Component):
     def _frames(self, frames: list[Frame]) -> list[Output]:
         outs: list[Output] = []
         for fr in frames:
-            res = self.locator.process(fr.stamp_ns, fr.gray, fr.camera)
+            res = self.locator.process(fr.stamp_ns, fr.gray, fr.camera,
+                                       detections=fr.detections)
             for tag_id in res.unknown_ids:
                 self.counters.bump(self.counters.dropped, "unknown_id")
                 self.notice_once(f"id{tag_id}", f"tag id {tag_id} is not in the marker table: "

@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from .detection import Detection
 from .errors import ImageError
 from .images import CameraModel, camera_from_info
 
@@ -28,6 +29,9 @@ class Frame:
     stamp_ns: int
     gray: UInt8Array
     camera: CameraModel
+    #: the tags detected in `gray`, when detection already ran (it needs no IMU context,
+    #: so the component runs it as the frame arrives, while the frame waits for that)
+    detections: tuple[Detection, ...] | None = None
 
 
 class FrameAssembler:

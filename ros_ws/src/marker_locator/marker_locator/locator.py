@@ -31,7 +31,7 @@ from .attitude import (
     Mounting,
     camera_yaw_from_orientation,
 )
-from .detection import DetectorConfig, TagDetector
+from .detection import Detection, DetectorConfig, TagDetector
 from .errors import MarkerLocatorError
 from .estimators import DistanceNet, center_ray, features, pinhole_distance, pitch_from_up
 from .fixes import METHODS, CovarianceModel, Sighting, combine, sighting, viewing_angle
@@ -213,13 +213,15 @@ class MarkerLocator:
 
     # ---------------------------------------------------------------- per frame
     def estimate_tags(self, gray: NDArray[np.uint8], camera: CameraModel,
-                      up_cam: FloatArray | None, want_net: bool) -> tuple[list[TagEstimate],
-                                                                          list[int]]:
-        """Detect and measure the tags of the table in one frame; also the unknown ids."""
+                      up_cam: FloatArray | None, want_net: bool,
+                      detections: Sequence[Detection] | None = None
+                      ) -> tuple[list[TagEstimate], list[int]]:
+        """Detect (unless `detections` of `gray` are given) and measure the tags of the
+        table in one frame; also the unknown ids."""
         tags: list[TagEstimate] = []
         unknown: list[int] = []
         pitch = pitch_from_up(up_cam)
-        for det in self.detector.detect(gray):
+        for det in self.detector.detect(gray) if detections is None else detections:
             spec = self.table.get(det.tag_id)
             if spec is None:
                 unknown.append(det.tag_id)
@@ -238,13 +240,15 @@ class MarkerLocator:
         return tags, unknown
 
     def process(self, stamp_ns: int, gray: NDArray[np.uint8], camera: CameraModel,
-                methods: Sequence[str] | None = None) -> FrameResult:
-        """Run the whole pipeline on one grayscale frame (see the module doc)."""
+                methods: Sequence[str] | None = None,
+                detections: Sequence[Detection] | None = None) -> FrameResult:
+        """Run the whole pipeline on one grayscale frame (see the module doc); with
+        `detections`, the tags already detected in it (`TagDetector.detect(gray)`)."""
         c = self.config
         want = tuple(methods) if methods is not None else (c.method,)
         self.stats.frames += 1
         up_cam = self.up_cam(stamp_ns)
-        tags, unknown = self.estimate_tags(gray, camera, up_cam, "mlp" in want)
+        tags, unknown = self.estimate_tags(gray, camera, up_cam, "mlp" in want, detections)
         self.stats.unknown_ids += len(unknown)
         self.stats.tags += len(tags)
         out = FrameResult(tags, unknown)

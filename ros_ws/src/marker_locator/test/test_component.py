@@ -3,6 +3,7 @@ bad images, missing CameraInfo, the marker table, parameters."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 from typing import Any
@@ -87,6 +88,35 @@ def test_an_imu_sample_at_the_frames_stamp_releases_it(render: Callable[..., Any
         p = outs[0].msg.pose.pose.position
         fixes.append((p.x, p.y, *outs[0].msg.pose.covariance))
     assert np.allclose(fixes[0], fixes[1], rtol=0, atol=1e-12)
+
+
+def test_a_waiting_frame_is_detected_on_arrival(render: Callable[..., Any], markers: list[Any],
+                                               k: np.ndarray) -> None:
+    """Detection needs no IMU context, so it runs as the frame arrives, while the frame
+    waits for its IMU sample; the fix the sample then releases is the one the locator
+    gives the frame when it detects the tags itself (a twin fed the same, its waiting
+    frame's detections removed)."""
+    view = render(markers[2], 3.0, 25.0, seed=2)
+    t_ns = 20 * NS
+    comps = []
+    for _ in range(2):
+        comp = MarkerLocatorComponent({})
+        comp.handle("/map/markers", 0, marker_table(markers, msgs.ROSBAGS))
+        r_mb = view.r_map_cam @ comp.locator.config.mounting.r_base_cam.T
+        feed_imu(comp, r_mb, t_ns - NS // 100, msgs.ROSBAGS)
+        comp.handle("/camera/camera_info", t_ns, msgs.camera_info(t_ns, "camera", 640, 480, k))
+        img = msgs.compressed_image(t_ns, "camera", "jpeg", encode(view.gray, "jpeg", 80))
+        assert comp.handle("/camera/image/compressed", t_ns, img) == []  # waits for the IMU
+        comps.append(comp)
+    frame = comps[0]._waiting[0]
+    assert frame.detections is not None
+    assert [d.tag_id for d in frame.detections] == [markers[2].id]
+    comps[1]._waiting[0] = dataclasses.replace(frame, detections=None)
+    outs, outs_twin = (imu_after(c, r_mb, t_ns, msgs.ROSBAGS) for c in comps)
+    assert [o.topic for o in outs] == [o.topic for o in outs_twin] == [FIX_TOPIC]
+    a, b = outs[0].msg.pose, outs_twin[0].msg.pose
+    assert (a.pose.position.x, a.pose.position.y, *a.covariance) == (
+        b.pose.position.x, b.pose.position.y, *b.covariance)
 
 
 @pytest.mark.parametrize("types", FLAVOURS, ids=IDS)
