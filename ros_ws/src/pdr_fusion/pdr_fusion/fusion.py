@@ -329,21 +329,17 @@ class FusionFilter:
         q[DL] = c.pdr_heading_rw_rad_per_sqrt_s**2 * dt
         q[BL] = c.length_bias_rw_m_per_sqrt_s**2 * dt
         q[MU] = c.mount_rw_rad_per_sqrt_s**2 * dt
-        # b <- e^(-dt/tau) b (Gauss-Markov), the rest unchanged;  P = F P F' + Q
+        # b <- e^(-dt/tau_b) b, v <- e^(-dt/tau_v) v, the rest unchanged;  P = F P F' + Q
         F = np.eye(DIM)
         x = self.x.copy()
-        if c.plane_bias_time_s > 0.0:
-            phi = math.exp(-dt / c.plane_bias_time_s)
-            F[BX, BX] = F[BY, BY] = phi
-            x[BX] *= phi
-            x[BY] *= phi
-            q[BX] = q[BY] = c.plane_bias_sigma_m**2 * (1.0 - phi * phi)
-        if c.vio_drift_time_s > 0.0:  # v <- e^(-dt/tau_v) v, the same first-order process
-            phi = math.exp(-dt / c.vio_drift_time_s)
-            F[VX, VX] = F[VY, VY] = phi
-            x[VX] *= phi
-            x[VY] *= phi
-            q[VX] = q[VY] = c.vio_drift_sigma**2 * (1.0 - phi * phi)
+        for (i, j), sigma, tau in (((BX, BY), c.plane_bias_sigma_m, c.plane_bias_time_s),
+                                   ((VX, VY), c.vio_drift_sigma, c.vio_drift_time_s)):
+            if tau > 0.0:  # b and v: first-order Gauss-Markov
+                phi = math.exp(-dt / tau)
+                F[i, i] = F[j, j] = phi
+                x[i] *= phi
+                x[j] *= phi
+                q[i] = q[j] = sigma**2 * (1.0 - phi * phi)
         self._predict(x, F, np.diag(q))
         self._record(t_ns)
 
