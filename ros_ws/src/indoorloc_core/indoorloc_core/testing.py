@@ -85,3 +85,40 @@ class Probe:
 
     def __exit__(self, *exc: Any) -> None:
         self.close()
+
+
+def yaml_problems(path: Any, node: str, params: Sequence[Any],
+                  node_only: Sequence[str] = ("input_reliability", "input_depth")) -> list[str]:
+    """What is wrong with a node's shipped parameters YAML against its `ParamSpec`s: keys
+    missing or unknown (`node_only`: the ROS node's own keys, not the component's), values
+    other than the defaults (type included), keys without a comment above them (or above
+    the run of keys they stand in) that gives the default. Empty when the file documents
+    every parameter."""
+    from pathlib import Path
+
+    from .params import load_ros_params
+
+    path = Path(path)
+    values = load_ros_params(path)[node]
+    names = {p.name for p in params}
+    problems = [f"{k}: not in the YAML" for k in sorted(names - set(values))]
+    problems += [f"{k}: not a parameter" for k in sorted(set(values) - names - set(node_only))]
+    for p in params:
+        if p.name in values and (values[p.name] != p.default
+                                 or type(values[p.name]) is not type(p.default)):
+            problems.append(f"{p.name}: {values[p.name]!r} in the YAML, default {p.default!r}")
+    text = [line.strip() for line in path.read_text(encoding="utf-8").splitlines()]
+    for i, line in enumerate(text):
+        key = line.split(":")[0]
+        if key not in names:
+            continue
+        j = i - 1  # keys documented as a group share the comment above the group
+        while j >= 0 and text[j] and not text[j].startswith("#"):
+            j -= 1
+        comment = []
+        while j >= 0 and text[j].startswith("#"):
+            comment.append(text[j])
+            j -= 1
+        if not any("Default:" in c for c in comment):
+            problems.append(f"{key}: no comment with its default above it")
+    return problems

@@ -132,3 +132,25 @@ def test_the_end_of_the_input_releases_everything_held() -> None:
     _feed(c, [("/lead", 0), ("/follow", 50)])
     assert [o.topic for o in c.release_held()] == ["/follow"]
     assert c.log == [("/lead", 0), ("/follow", 50 * MS)]
+
+
+def test_yaml_problems_names_what_the_yaml_misses(tmp_path: Path) -> None:
+    from indoorloc_core.testing import yaml_problems
+
+    specs = [ParamSpec("rate_hz", 10.0, "how often"), ParamSpec("name", "a", "what"),
+             ParamSpec("x_m", 0.0, "x"), ParamSpec("y_m", 0.0, "y")]
+    good = ("node:\n  ros__parameters:\n    # How often. Default: 10.0.\n    rate_hz: 10.0\n"
+            "    # What. Default: a.\n    name: a\n    # Where, m. Default: 0.0.\n"
+            "    x_m: 0.0\n    y_m: 0.0\n    input_depth: 10\n")
+    f = tmp_path / "p.yaml"
+    f.write_text(good)
+    assert yaml_problems(f, "node", specs) == []
+    bad = (good.replace("rate_hz: 10.0", "rate_hz: 10")  # an int, the default a float
+           .replace("    # What. Default: a.\n    name: a\n", "")  # missing
+           .replace("Where, m. Default: 0.0.", "Where, m.")  # no default given
+           + "    extra: 1\n")  # unknown
+    f.write_text(bad)
+    assert yaml_problems(f, "node", specs) == [
+        "name: not in the YAML", "extra: not a parameter",
+        "rate_hz: 10 in the YAML, default 10.0",
+        "x_m: no comment with its default above it", "y_m: no comment with its default above it"]

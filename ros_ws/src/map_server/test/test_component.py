@@ -138,3 +138,10 @@ def test_other_parameters_use_the_default_path(tmp_path: Path) -> None:
     assert comp.start(0) == []
     with pytest.raises(ParameterError, match="unknown parameter"):
         comp.reconfigure({"nope": 1}, 0)
+
+
+def test_the_yaml_documents_every_parameter_with_its_default() -> None:
+    from indoorloc_core.testing import yaml_problems
+
+    path = Path(__file__).resolve().parents[1] / "config" / "map_server.yaml"
+    assert yaml_problems(path, "map_server", MapServerComponent.params) == []

@@ -324,3 +324,12 @@ def test_delivery_order_does_not_change_the_fixes(render: Callable[..., Any],
                                             s[1]))
     for other in (late, lagging):
         assert np.allclose(np.array(run(other)), np.array(in_order), rtol=0, atol=1e-9)
+
+
+def test_the_yaml_documents_every_parameter_with_its_default() -> None:
+    from pathlib import Path
+
+    from indoorloc_core.testing import yaml_problems
+
+    path = Path(__file__).resolve().parents[1] / "config" / "marker_locator.yaml"
+    assert yaml_problems(path, "marker_locator", MarkerLocatorComponent.params) == []

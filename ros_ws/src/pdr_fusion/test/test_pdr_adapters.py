@@ -134,19 +134,7 @@ def test_component_through_the_offline_runner(sim_demo: Path, tmp_path: Path) ->
 
 
 def test_the_yaml_documents_every_parameter_with_its_default() -> None:
-    from indoorloc_core.params import load_ros_params
-    from pdr_fusion.component import PARAMS
+    from indoorloc_core.testing import yaml_problems
 
     path = Path(__file__).resolve().parents[1] / "config" / "pdr_fusion.yaml"
-    values = load_ros_params(path)["pdr_fusion"]
-    names = {p.name for p in PARAMS}
-    assert set(values) - {"input_reliability", "input_depth"} == names
-    for p in PARAMS:
-        assert values[p.name] == p.default and type(values[p.name]) is type(p.default), p.name
-    text = path.read_text(encoding="utf-8").splitlines()
-    for i, line in enumerate(text):  # every key has a comment with its default above it
-        key = line.strip().split(":")[0]
-        if key in names:
-            assert text[i - 1].strip().startswith("#"), key
-            above = " ".join(t.strip() for t in text[max(0, i - 4):i])
-            assert "Default:" in above, key
+    assert yaml_problems(path, "pdr_fusion", PdrFusionComponent.params) == []

@@ -10,7 +10,6 @@ import pytest
 from indoorloc_core import msgs
 from indoorloc_core.component import ParameterError
 from indoorloc_core.geometry import quat_from_yaw, yaw_from_quat
-from indoorloc_core.params import load_ros_params
 from plane_matcher import synthetic as syn
 from plane_matcher.component import (
     FIX_TOPIC,
@@ -195,16 +194,9 @@ def test_parameters_are_checked() -> None:
 
 
 def test_the_yaml_documents_every_parameter_with_its_default() -> None:
+    from indoorloc_core.testing import yaml_problems
+
     path = Path(__file__).resolve().parents[1] / "config" / "plane_matcher.yaml"
-    values = load_ros_params(path)["plane_matcher"]
-    names = {p.name for p in PARAMS}
-    assert set(values) - {"input_reliability", "input_depth"} == names
-    for p in PARAMS:
-        assert values[p.name] == p.default and type(values[p.name]) is type(p.default), p.name
-    text = path.read_text(encoding="utf-8").splitlines()
-    for i, line in enumerate(text):  # every key has a comment right above it
-        key = line.strip().split(":")[0]
-        if key in names:
-            assert text[i - 1].strip().startswith("#"), key
+    assert yaml_problems(path, "plane_matcher", PARAMS) == []
     for p in PARAMS:
         assert p.description and p.read_only
