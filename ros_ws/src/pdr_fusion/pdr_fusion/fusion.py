@@ -379,8 +379,7 @@ class FusionFilter:
                 self._apply_delta(pose, prev, d, dist, dyaw, gap=True)
             self._pdr_at_prev = pdr.device_yaw if pdr is not None else None
             return "gap"
-        if (dist > c.vio_max_speed_mps * dt + 0.05
-                or abs(dyaw) > c.vio_max_yaw_rate_rps * dt + 0.1):
+        if self._jumped(dt, dist, dyaw):
             # a jump of the odom frame: the device did not move that far, the frame did
             self.counts["vio_jumps"] += 1
             self.vio_hist.clear()
@@ -408,6 +407,13 @@ class FusionFilter:
         return "delta"
 
     _pdr_at_prev: float | None = None
+
+    def _jumped(self, dt: float, dist: float, dyaw: float) -> bool:
+        """Whether a VIO pose moved or turned faster than a person can since the one
+        before it: a jump of the odom frame, not motion of the device."""
+        c = self.config
+        return (dist > c.vio_max_speed_mps * dt + 0.05
+                or abs(dyaw) > c.vio_max_yaw_rate_rps * dt + 0.1)
 
     def _apply_delta(self, pose: VioPose, prev: VioPose, d: FloatArray, dist: float,
                      dyaw: float, gap: bool) -> None:
@@ -861,9 +867,8 @@ class FusionFilter:
         c = self.config
         d = np.array([pose.x - prev.x, pose.y - prev.y])
         dist = float(np.hypot(d[0], d[1]))
-        if (dt < 0.0 or dt > c.vio_timeout_s or dist > c.vio_max_speed_mps * dt + 0.05
-                or abs(float(wrap_angle(pose.yaw - prev.yaw))) > c.vio_max_yaw_rate_rps * dt
-                + 0.1):
+        if dt < 0.0 or dt > c.vio_timeout_s or self._jumped(
+                dt, dist, float(wrap_angle(pose.yaw - prev.yaw))):
             return None
         rd = _rot(float(x[TH])) @ d
         # v as `advance` will have decayed it to the pose's time
