@@ -234,15 +234,10 @@ def _transform_points(
 def _transform_ends(
     x: FloatArray, anchor: FloatArray, pa: FloatArray, pb: FloatArray
 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-    """`_transform_points` of both endpoint arrays (the rotation computed once)."""
-    s = np.exp(x[:, 3])[:, None]
-    c, sn = np.cos(x[:, 2])[:, None], np.sin(x[:, 2])[:, None]
-    out = []
-    for pts in (pa, pb):
-        rx = (pts[:, 0] - anchor[0])[None, :]
-        ry = (pts[:, 1] - anchor[1])[None, :]
-        out += [s * (c * rx - sn * ry) + x[:, 0:1], s * (sn * rx + c * ry) + x[:, 1:2]]
-    return out[0], out[1], out[2], out[3]
+    """`_transform_points` of both endpoint arrays: (X1, Y1, X2, Y2)."""
+    x1, y1 = _transform_points(x, anchor, pa)
+    x2, y2 = _transform_points(x, anchor, pb)
+    return x1, y1, x2, y2
 
 
 def _tolerances(
@@ -548,8 +543,7 @@ def window_candidates(
     if near.size == 0:
         return np.full((dets.m, 1), -1, dtype=np.int64)
     xp = prior.x[None, :]
-    x1, y1 = _transform_points(xp, anchor, dets.a)
-    x2, y2 = _transform_points(xp, anchor, dets.b)
+    x1, y1, x2, y2 = _transform_ends(xp, anchor, dets.a, dets.b)
     r = np.hypot(dets.mid[:, 0] - anchor[0], dets.mid[:, 1] - anchor[1]) + 0.5 * dets.length
     win = np.minimum(cfg.inlier_dist_tol_m + cfg.window_sigmas * np.hypot(sig_xy, r * sig_yaw),
                      cfg.window_max_m)
