@@ -163,14 +163,13 @@ class WallModel:
                 t = (pts - self.a[k]) @ self.dir[k]
                 self.chain_lo[k] = min(0.0, float(t.min()))
                 self.chain_hi[k] = max(float(self.length[k]), float(t.max()))
-        # (n_x, n_y, c, u_x, u_y, u . a + chain_lo, chain length, u . a): one gather
-        self.pack = np.column_stack([
+        # rows (n_x, n_y, c, u_x, u_y, u . a + chain_lo, chain length, u . a), one contiguous
+        # row per quantity: `pack_t[:, k]` gathers every quantity of the segments k as
+        # contiguous arrays (the matcher's hot loops)
+        self.pack_t = np.ascontiguousarray(np.column_stack([
             self.normal, self.offset, self.dir, self.along0 + self.chain_lo,
             self.chain_hi - self.chain_lo, self.along0,
-        ])
-        # the same, one contiguous row per quantity: `pack_t[:, k]` gathers every quantity of
-        # the segments k as contiguous arrays (the matcher's hot loops)
-        self.pack_t = np.ascontiguousarray(self.pack.T)
+        ]).T)
         # (a_x, a_y, u_x, u_y, L) of each segment itself (not its chain), same layout: the
         # pair overlap test of the global search
         self.seg_t = np.ascontiguousarray(np.column_stack([self.a, self.dir, self.length]).T)
