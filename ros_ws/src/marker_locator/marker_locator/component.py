@@ -20,9 +20,8 @@ those before it have then too), or `gravity_max_gap_s` of later messages have pa
 without one, or there is no IMU at all; then the samples up to its stamp are
 applied, in stamp order, and it is processed (its tags were detected as it arrived:
 detection needs no IMU context, so it overlaps the wait). The offline runner delivers in
-stamp order,
-so there a frame stamped with an IMU sample's stamp waits for nothing (else for the next
-sample, 10 ms at 100 Hz); live it absorbs the topics' relative delays."""
+stamp order, so there a frame stamped with an IMU sample's stamp waits for nothing (else
+for the next sample, 10 ms at 100 Hz); live it absorbs the topics' relative delays."""
 
 from __future__ import annotations
 
