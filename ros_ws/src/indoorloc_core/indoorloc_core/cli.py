@@ -30,7 +30,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
 
     if args.list:
         for name, desc in scenario.SCENARIOS.items():
-            print(f"{name:16s} {desc}")
+            print(f"{name:20s} {desc}")
         return 0
     if not args.scenario or args.out is None:
         raise IndoorlocError("sim needs --scenario NAME and --out DIR (or --list)")

@@ -166,6 +166,58 @@ def test_corridor_is_not_180_degree_symmetric_but_repetitive() -> None:
     assert np.sum(np.isclose(np.diff(starts), 6.5)) >= 3
 
 
+def _same_segment_set(a: np.ndarray, b: np.ndarray, tol: float) -> bool:
+    """Every segment of `a` is a segment of `b` (either direction) within `tol`, and back."""
+
+    def covered(x: np.ndarray, y: np.ndarray) -> bool:
+        fwd = np.abs(x[:, None, :] - y[None, :, :]).max(2)
+        rev = np.abs(x[:, None, :] - y[None, :, [2, 3, 0, 1]]).max(2)
+        return bool(np.all(np.minimum(fwd, rev).min(1) <= tol))
+
+    return covered(a, b) and covered(b, a)
+
+
+def test_symmetric_corridor_maps_onto_itself_under_a_half_turn() -> None:
+    b = buildings.corridor_symmetric()
+    assert scenario.SCENARIOS["corridor_symmetric"] and b.markers == ()
+    w = b.walls
+    assert len(w) >= 40
+    lo, hi = np.minimum(w[:, :2], w[:, 2:]).min(0), np.maximum(w[:, :2], w[:, 2:]).max(0)
+    centre = 0.5 * (lo + hi)
+    assert np.allclose(centre, (20.0, 8.0))
+    assert _same_segment_set(w, buildings.half_turn(w, centre), 1e-9)
+    assert _same_segment_set(b.clutter, buildings.half_turn(b.clutter, centre), 1e-9)
+    # but it is not symmetric under a mirror or a half turn about another point
+    assert not _same_segment_set(w, buildings.half_turn(w, centre + (1.0, 0.0)), 0.3)
+    mirror = np.column_stack([2 * centre[0] - w[:, 0], w[:, 1], 2 * centre[0] - w[:, 2], w[:, 3]])
+    assert not _same_segment_set(w, mirror, 0.3)
+    # the checkpoints and the route map onto themselves; checkpoints 3.125 m apart on a loop
+    cp = b.checkpoints
+    turned = 2 * centre - cp
+    assert np.abs(cp[:, None] - turned[None]).max(2).min(1).max() < 1e-9
+    assert b.route_closed and b.route_length_m == pytest.approx(100.0)
+    assert np.allclose(np.diff(np.sort(b.checkpoint_s)), 3.125)
+    assert _nearest_wall(w, cp).min() > 1.0
+    # magnetic disturbances in twin pairs (the Earth's field alone tells the twins apart)
+    pos = np.array([m.position for m in b.mag_sources])
+    mom = np.array([m.moment_am2 for m in b.mag_sources])
+    tp = np.column_stack([2 * centre[0] - pos[:, 0], 2 * centre[1] - pos[:, 1], pos[:, 2]])
+    tm = mom * (-1.0, -1.0, 1.0)
+    j = np.abs(pos[:, None] - tp[None]).max(2).argmin(1)
+    assert np.allclose(pos[j], tp) and np.allclose(mom[j], tm)
+
+
+def test_symmetric_corridor_simulates() -> None:
+    sim = scenario.simulate("corridor_symmetric", 0, duration_s=40.0)
+    assert sim.spec.loops == 2 and sim.building.name == "corridor_symmetric"
+    assert len(sim.checkpoints) >= 5
+    assert sim.plane_stats.created_wall >= 10
+    assert len(sim.imu.t) > 3900 and len(sim.mag.t) > 1900
+    assert len(sim.cam_idx) > 70
+    full = scenario.simulate("corridor_symmetric", 0, duration_s=1.0)
+    assert full.traj.path_length_m == pytest.approx(200.0, abs=6.0)  # two laps of 100 m
+
+
 def test_markers_face_the_corridor() -> None:
     for b in (buildings.corridor_loop(), buildings.office()):
         ids = [m.id for m in b.markers]

@@ -9,7 +9,7 @@ of one scenario walk through the same building.
 
 Walls are built from straight runs with features (door recesses, engaged pillars, gaps for
 side openings) so that the plan looks like a real corridor: long repetitive stretches, but
-no 180-degree symmetry.
+no 180-degree symmetry (except `corridor_symmetric`, built to have it).
 """
 
 from __future__ import annotations
@@ -553,5 +553,123 @@ def office() -> Building:
     )
 
 
-BUILDINGS: dict[str, Callable[[], Building]] = {"corridor_loop": corridor_loop, "office": office}
+# --------------------------------------------------------------------------- symmetric corridor
+SYM_OUTER = (40.0, 16.0)
+SYM_WIDTH_M = 3.0
+SYM_CHECKPOINT_SPACING_M = 3.125
+SYM_CHECKPOINT_COUNT = 32
+
+
+def half_turn(segs: FloatArray, centre: Sequence[float]) -> FloatArray:
+    """Segments (N, 4) rotated by 180 degrees about `centre` (p -> 2 c - p)."""
+    s = np.asarray(segs, float).reshape(-1, 4)
+    cx, cy = float(centre[0]), float(centre[1])
+    return np.column_stack([2 * cx - s[:, 0], 2 * cy - s[:, 1], 2 * cx - s[:, 2], 2 * cy - s[:, 3]])
+
+
+def corridor_symmetric() -> Building:
+    """A closed corridor that maps onto itself under a half turn about its centre: a 3.0 m
+    wide ring around a block of rooms, 40 m x 16 m overall, centreline loop 2 x (37 + 13) =
+    100 m = 32 checkpoints x 3.125 m, no markers.
+
+    Half of the plan (the south and west walls of the ring and of the block, with door
+    niches, pillars, a stair opening, an exit vestibule and a side passage) is drawn and the
+    other half is its copy turned by 180 degrees about (20, 8), so every wall, niche and
+    opening has a twin and a plane matcher cannot tell a pose from its twin from the walls
+    alone. The clutter (furniture not in the plan) and the magnetic disturbances come in
+    twin pairs too; only the Earth's magnetic field (fixed in `map`) and the walker's start
+    tell the twins apart."""
+    w = SYM_WIDTH_M
+    ox, oy = SYM_OUTER
+    centre = (ox / 2.0, oy / 2.0)
+    ix0, iy0, ix1 = w, w, ox - w  # inner block x in [3, 37], y in [3, 13]
+    iy1 = oy - w
+
+    def rec(x: float) -> Feature:
+        return Feature("recess", x, 1.0, 0.2)
+
+    def pil(x: float) -> Feature:
+        return Feature("pillar", x, 0.5, 0.3)
+
+    half: list[tuple[float, float, float, float]] = []
+    # outer south wall (its twin: the outer north wall); distances from x = 0
+    half += wall_run(
+        (0, 0),
+        (ox, 0),
+        (0, 1),
+        [rec(4.0), pil(8.5), rec(10.5), rec(17.0), Feature("gap", 23.0, 2.0), rec(29.5), rec(34.0)],
+    )
+    half += polyline_walls([(23.0, 0.0), (23.0, -3.5), (25.0, -3.5), (25.0, 0.0)])  # stairs
+    # outer west wall with an exit vestibule (twin: the outer east wall); from y = 0
+    half += wall_run((0, 0), (0, oy), (1, 0), [Feature("gap", 5.5, 1.6), rec(11.0)])
+    half += polyline_walls([(0.0, 5.5), (-2.0, 5.5), (-2.0, 7.1), (0.0, 7.1)])
+    # inner block, south face with a side passage (twin: its north face); from x = 3
+    half += wall_run(
+        (ix0, iy0),
+        (ix1, iy0),
+        (0, -1),
+        [rec(5.5), rec(12.0), Feature("gap", 16.0, 1.8), pil(21.0), rec(27.0)],
+    )
+    half += polyline_walls([(19.0, iy0), (19.0, 5.0), (20.8, 5.0), (20.8, iy0)])
+    # inner block, west face (twin: its east face); from y = 3
+    half += wall_run((ix0, iy0), (ix0, iy1), (-1, 0), [rec(4.5)])
+    walls = _arr(half)
+    walls = np.vstack([walls, half_turn(walls, centre)])
+
+    clutter_half = _arr(
+        [
+            (14.0, 0.45, 15.2, 0.45),  # filing cabinet against the south wall
+            (0.5, 2.5, 0.5, 3.7),  # whiteboard on wheels
+            (29.5, -0.2, 29.5, 0.7),  # door standing open into the corridor
+        ]
+    )
+    clutter = np.vstack([clutter_half, half_turn(clutter_half, centre)])
+    labels = ("filing cabinet", "whiteboard", "open door") * 2
+
+    h = w / 2.0
+    route = np.array([[h, h], [ox - h, h], [ox - h, oy - h], [h, oy - h]])
+    # corners at arc 0, 37, 50, 87 = phases 0 and 2.625 (mod 3.125): checkpoints at phase
+    # 1.3125 stay >= 1.31 m from every corner; the half turn shifts arc positions by 50 m =
+    # 16 spacings, so the checkpoints are symmetric too; the first one is on the south side
+    lap = 2.0 * (ox - w + oy - w)
+    s0 = 1.3125 + 3 * SYM_CHECKPOINT_SPACING_M
+    cps = np.mod(s0 + SYM_CHECKPOINT_SPACING_M * np.arange(SYM_CHECKPOINT_COUNT), lap)
+
+    dirs = _dirs(301, 4)
+    mag_half = (
+        dipole("steel pillar", 8.75, 0.15, 1.2, 12.0, 1.4, dirs[0]),
+        dipole("steel pillar", 24.25, 2.85, 1.2, 10.0, 1.4, dirs[1]),
+        dipole("stair steel", 24.0, -1.0, 0.8, 8.0, 2.5, dirs[2]),
+        dipole("electrical cabinet", 3.0, 9.0, 1.0, 9.0, 1.4, dirs[3]),
+    )
+    mag = mag_half + tuple(
+        MagSource(
+            m.label,
+            (ox - m.position[0], oy - m.position[1], m.position[2]),
+            (-m.moment_am2[0], -m.moment_am2[1], m.moment_am2[2]),
+        )
+        for m in mag_half
+    )
+    return Building(
+        name="corridor_symmetric",
+        description="closed-loop corridor 40 m x 16 m, 3.0 m wide, symmetric under a half "
+        "turn about its centre, no markers, 32 checkpoints 3.125 m apart",
+        walls=walls,
+        markers=(),
+        route=route,
+        route_closed=True,
+        checkpoint_s=cps,
+        clutter=clutter,
+        clutter_labels=labels,
+        mag_sources=mag,
+        mag_texture=_texture(302),
+        texture_seed=303,
+    )
+
+
+BUILDINGS: dict[str, Callable[[], Building]] = {
+    "corridor_loop": corridor_loop,
+    "office": office,
+    "corridor_symmetric": corridor_symmetric,
+}
 """Building name -> factory."""

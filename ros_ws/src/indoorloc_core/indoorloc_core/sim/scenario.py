@@ -112,6 +112,14 @@ _SPECS: dict[str, ScenarioSpec] = {
             1,
             CameraParams(rate_hz=2.0, jpeg_quality=60),
         ),
+        ScenarioSpec(
+            "corridor_symmetric",
+            "two loops of a 100 m closed corridor that is symmetric under a half turn, "
+            "32 checkpoints 3.125 m apart, no markers, camera 2 Hz",
+            "corridor_symmetric",
+            2,
+            CameraParams(rate_hz=2.0, jpeg_quality=60),
+        ),
     )
 }
 
