@@ -43,6 +43,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
         progress=progress if sys.stderr.isatty() else None,
         duration_s=args.duration, loops=args.loops, images=not args.no_images,
         camera_rate_hz=args.camera_rate, jpeg_quality=args.jpeg_quality,
+        sensor_draws=not args.nominal,
     )
     if sys.stderr.isatty():
         sys.stderr.write("\n")
@@ -380,6 +381,8 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--no-images", action="store_true", help="leave the camera topics out")
     sp.add_argument("--camera-rate", type=float, help="camera frame rate, Hz (2-10)")
     sp.add_argument("--jpeg-quality", type=int, help="JPEG quality of the frames (1-100)")
+    sp.add_argument("--nominal", action="store_true", help="keep the documented fixed sensor "
+                    "figures instead of drawing them per seed (docs/simulator.md)")
 
     sp = add("offline", cmd_offline, "run the graph's algorithms over a recording as fast as "
              "possible and write every output topic to a new MCAP recording")

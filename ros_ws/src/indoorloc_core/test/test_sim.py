@@ -572,3 +572,126 @@ def test_plane_detector_grows_splits_and_restarts_after_drift() -> None:
     segs = [p_.segment() for p_ in det.planes.values()]
     assert len(segs) == 2
     assert det.stats.created_wall == 2 and det.stats.created_spurious == 0
+
+
+# --------------------------------------------------------------------------- per-seed figures
+def test_figure_draws_are_deterministic_bounded_and_differ_between_seeds() -> None:
+    from indoorloc_core.sim import figures
+
+    draws = [figures.draw(scenario.model_rng(s, "figures")) for s in range(40)]
+    assert draws[3] == figures.draw(scenario.model_rng(3, "figures"))
+    for d in draws:
+        assert set(d) == {r.key for r in figures.RANGES}
+        assert all(figures.in_range(k, v) for k, v in d.items()), d
+    for k in draws[0]:
+        vals = np.array([d[k] for d in draws])
+        assert len(set(vals)) == len(vals), k  # every seed its own value
+        r = figures.BY_KEY[k]
+        lo = -r.hi if r.dist in ("signed", "symmetric") else r.lo
+        span = r.hi - lo
+        assert vals.max() - vals.min() > 0.5 * span, k  # the whole range is used
+    z = np.abs([d["imu.gyro_bias_z_dps"] for d in draws])
+    assert z.max() > 0.5 and z.min() < 0.1  # raw phone gyros: up to 1 deg/s, some small
+    signs = np.sign([d["imu.gyro_bias_z_dps"] for d in draws])
+    assert 0 < np.sum(signs > 0) < len(signs)
+
+
+def test_drawn_figures_are_in_the_streams_and_in_scenario_json(tmp_path: Path) -> None:
+    from indoorloc_core.sim import figures
+
+    res = scenario.run("office", 4, tmp_path / "d", duration_s=6.0, images=False,
+                       sensor_draws=True)
+    info = json.loads((tmp_path / "d" / "scenario.json").read_text())
+    want = figures.draw(scenario.model_rng(4, "figures"))
+    got = info["figures"]["values"]
+    assert info["figures"]["mode"] == "drawn" and info["options"]["sensor_draws"] is True
+    assert res["figures"]["values"] == got
+    assert set(got) == set(want)
+    for k, v in want.items():
+        assert got[k] == pytest.approx(v, rel=1e-5), k
+    # the parameters written are the drawn ones
+    assert info["parameters"]["planes"]["min_length_m"] == pytest.approx(
+        want["planes.min_length_m"])
+    # and the IMU carries them: gyro - (1 + scale) * true rate = the drawn bias (+ noise, rw)
+    sim = scenario.simulate("office", 4, duration_s=6.0, sensor_draws=True)
+    w_true = sim.traj.at(sim.imu.t).omega_b
+    scale = np.array([want[f"imu.gyro_scale_{a}"] for a in "xyz"])
+    bias = np.radians([want[f"imu.gyro_bias_{a}_dps"] for a in "xyz"])
+    resid = sim.imu.gyro - (1.0 + scale) * w_true
+    assert np.allclose(resid.mean(0), bias, atol=2e-4)
+    assert sim.traj.params["pitch_mean_deg"] == pytest.approx(want["walk.pitch_mean_deg"])
+    assert sim.vio.draws["scale_error"] == pytest.approx(want["vio.scale_error"])
+
+
+def test_nominal_is_the_documented_fixed_figures(tmp_path: Path) -> None:
+    """`sensor_draws=False` (the API default, `--nominal` on the command line) uses the
+    parameter dataclasses' documented defaults and gives the same bytes as before."""
+    from indoorloc_core import cli
+
+    nominal = scenario.simulate("office", 6, duration_s=4.0)
+    spec = nominal.spec
+    assert spec.imu == sensors.ImuParams() and spec.vio == sensors.VioParams()
+    assert spec.planes == sensors.PlaneParams() and spec.mag == sensors.MagParams()
+    assert spec.walk == trajectory.WalkParams()
+    assert nominal.building.markers == buildings.office().markers
+    drawn = scenario.simulate("office", 6, duration_s=4.0, sensor_draws=True)
+    assert not np.array_equal(drawn.imu.gyro, nominal.imu.gyro)
+    # the nominal run's own figures, recorded under the same keys
+    eff = scenario.effective_figures(nominal)
+    assert eff["imu.gyro_bias_z_dps"] == pytest.approx(math.degrees(nominal.imu.gyro_bias0[2]),
+                                                      rel=1e-5)
+    assert eff["planes.min_length_m"] == sensors.PlaneParams().min_length_m
+    # the command line draws unless --nominal; --nominal equals the API default byte for byte
+    args = ["sim", "--scenario", "office", "--duration", "3", "--no-images", "--seed", "6"]
+    assert cli.main([*args, "--nominal", "--out", str(tmp_path / "n")]) == 0
+    assert cli.main([*args, "--out", str(tmp_path / "c")]) == 0
+    scenario.run("office", 6, tmp_path / "a", duration_s=3.0, images=False)
+    n, c, a = (_raw_stream(tmp_path / x / "input") for x in "nca")
+    assert n == a and c != a
+    modes = [json.loads((tmp_path / x / "scenario.json").read_text())["figures"]["mode"]
+             for x in "nca"]
+    assert modes == ["nominal", "drawn", "nominal"]
+
+
+def test_drawn_tag_layout_stays_on_the_walls_and_adds_head_on_tags() -> None:
+    from indoorloc_core.sim import figures
+
+    b = buildings.corridor_loop()
+    by_id = {m.id: m for m in b.markers}
+    head_on = 0
+    for seed in range(8):
+        markers, info = figures.draw_tags(b, scenario.model_rng(seed, "tags"))
+        again, _ = figures.draw_tags(b, scenario.model_rng(seed, "tags"))
+        assert markers == again
+        ids = [m.id for m in markers]
+        assert len(ids) == len(set(ids)) and set(by_id) <= set(ids)
+        for m in markers:
+            c = np.array([m.x, m.y])
+            assert _nearest_wall(b.walls, c[None])[0] < 0.01  # on a wall
+            assert _nearest_wall(b.walls, (c + 1.0 * m.normal[:2])[None])[0] > 0.5
+            if m.id in by_id:  # slid along its wall by at most 0.75 m, same facing
+                o = by_id[m.id]
+                assert math.hypot(m.x - o.x, m.y - o.y) <= 0.75 + 1e-9
+                assert m.yaw_deg == o.yaw_deg and m.size_m == o.size_m
+        pts = np.array([[m.x, m.y] for m in markers])
+        gaps = np.linalg.norm(pts[:, None] - pts[None], axis=2) + 1e9 * np.eye(len(pts))
+        new = [h["id"] for h in info["head_on"]]
+        assert all(gaps[ids.index(i)].min() >= 1.0 for i in new)
+        head_on += len(new)
+        for h in info["head_on"]:
+            m = markers[ids.index(h["id"])]
+            assert 0.15 <= m.size_m <= 0.30 and h["leg_m"] >= 8.0
+    assert head_on >= 3
+    # the symmetric corridor keeps its (absent) markers even with draws
+    sym = scenario.simulate("corridor_symmetric", 2, duration_s=2.0, sensor_draws=True)
+    assert sym.building.markers == () and sym.tag_draws == {}
+
+
+def test_magnetic_disturbance_scales_with_the_drawn_level() -> None:
+    b = buildings.corridor_loop()
+    pos = np.column_stack([np.linspace(1, 44, 50), np.full(50, 1.6), np.full(50, 1.4)])
+    one = sensors.field_in_map(b, pos, sensors.MagParams())
+    two = sensors.field_in_map(b, pos, sensors.MagParams(anomaly_scale=2.0))
+    earth = sensors.earth_field(sensors.MagParams())
+    assert np.allclose(two - earth, 2.0 * (one - earth), rtol=1e-9, atol=1e-15)
+    assert np.abs(one - earth).max() > 1e-6

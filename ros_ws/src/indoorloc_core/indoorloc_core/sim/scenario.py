@@ -39,6 +39,7 @@ from ..bagio import BagWriter
 from ..errors import ScenarioError
 from ..fileio import replace_dir
 from ..mapsrc import write_markers, write_walls
+from . import figures as fig
 from .buildings import BUILDINGS, Building
 from .sensors import (
     CameraParams,
@@ -84,6 +85,8 @@ class ScenarioSpec:
     planes: PlaneParams = field(default_factory=PlaneParams)
     imu: ImuParams = field(default_factory=ImuParams)
     mag: MagParams = field(default_factory=MagParams)
+    tag_draws: bool = True
+    """With per-seed figure draws, also vary the marker layout (sim/figures.py)."""
 
 
 _SPECS: dict[str, ScenarioSpec] = {
@@ -119,6 +122,7 @@ _SPECS: dict[str, ScenarioSpec] = {
             "corridor_symmetric",
             2,
             CameraParams(rate_hz=2.0, jpeg_quality=60),
+            tag_draws=False,  # no markers, even with per-seed draws
         ),
     )
 }
@@ -161,6 +165,9 @@ class Simulation:
     cam_idx: NDArray[np.int64]  # frame indices that carry an image
     camera: CameraParams
     checkpoints: list[tuple[float, tuple[float, float]]]  # (time, surveyed point)
+    sensor_draws: bool = False  # the figures were drawn per seed (sim/figures.py)
+    figure_draws: dict[str, float] = field(default_factory=dict)  # the drawn values
+    tag_draws: dict[str, Any] = field(default_factory=dict)  # the drawn marker layout
 
 
 def simulate(
@@ -171,16 +178,28 @@ def simulate(
     loops: int | None = None,
     camera_rate_hz: float | None = None,
     jpeg_quality: int | None = None,
+    sensor_draws: bool = False,
 ) -> Simulation:
     """Compute the truth and every sensor stream of a scenario (no images, nothing written).
 
     `duration_s` cuts the recording short (the result is a prefix of the full one);
     `loops` changes the number of laps of a closed route; the camera options override the
-    scenario's frame rate and JPEG quality."""
+    scenario's frame rate and JPEG quality. `sensor_draws=True` draws the sensor figures
+    (gyro bias, scale errors, VIO drift, phone pitch, plane noise, magnetic disturbance,
+    marker layout) per seed from the ranges of `figures.RANGES` instead of the nominal
+    ones (`./indoorloc sim` does so unless `--nominal`)."""
     spec = _spec(scenario)
     if not isinstance(seed, (int, np.integer)) or isinstance(seed, bool) or seed < 0:
         raise ScenarioError(f"seed must be a non-negative integer, got {seed!r}")
     building = BUILDINGS[spec.building]()
+    drawn: dict[str, float] = {}
+    tags: dict[str, Any] = {}
+    if sensor_draws:
+        drawn = fig.draw(model_rng(seed, "figures"))
+        spec = fig.apply(spec, drawn)
+        if spec.tag_draws:
+            markers, tags = fig.draw_tags(building, model_rng(seed, "tags"))
+            building = dataclasses.replace(building, markers=markers)
     n_loops = spec.loops if loops is None else int(loops)
     if n_loops < 1:
         raise ScenarioError(f"loops must be >= 1, got {loops}")
@@ -219,6 +238,8 @@ def simulate(
         imu_all.gyro[:ki],
         imu_all.accel_bias0,
         imu_all.gyro_bias0,
+        imu_all.accel_scale_error,
+        imu_all.gyro_scale_error,
     )
     km = int(np.searchsorted(mag_all.t, t_end, side="right"))
     mag = MagData(
@@ -262,6 +283,9 @@ def simulate(
         cam_idx,
         cam,
         cps,
+        bool(sensor_draws),
+        drawn,
+        tags,
     )
 
 
@@ -314,6 +338,32 @@ def drift_report(sim: Simulation) -> dict[str, Any]:
     }
 
 
+def effective_figures(sim: Simulation) -> dict[str, float]:
+    """The figures of `figures.RANGES` as this run has them (drawn or nominal), by key: the
+    same keys either way, so benches can group recordings by them."""
+    imu, vio, pl, mag = sim.spec.imu, sim.spec.vio, sim.spec.planes, sim.spec.mag
+    out: dict[str, float] = {}
+    for k, a in enumerate("xyz"):
+        out[f"imu.gyro_bias_{a}_dps"] = math.degrees(float(sim.imu.gyro_bias0[k]))
+        out[f"imu.gyro_scale_{a}"] = float(sim.imu.gyro_scale_error[k])
+        out[f"imu.accel_scale_{a}"] = float(sim.imu.accel_scale_error[k])
+    out["imu.gyro_bias_rw"] = imu.gyro_bias_rw_rps_rt_s
+    out["vio.yaw_bias_dps"] = vio.yaw_bias_dps  # its sign: draws.vio.yaw_bias_sign
+    out["vio.yaw_turn_scale"] = vio.yaw_turn_scale
+    out["vio.scale_error"] = float(sim.vio.draws.get("scale_error", 0.0))
+    out["vio.drift_per_m"] = vio.drift_per_m_sigma
+    out["walk.pitch_mean_deg"] = float(sim.traj.params["pitch_mean_deg"])
+    out["planes.angle_sigma_deg"] = pl.angle_sigma_deg
+    out["planes.offset_sigma_m"] = pl.offset_sigma_m
+    out["planes.endpoint_sigma_m"] = pl.endpoint_sigma_m
+    out["planes.min_length_m"] = pl.min_length_m
+    out["planes.p_observe"] = pl.p_observe
+    out["planes.range_m"] = pl.range_m
+    out["mag.anomaly_scale"] = mag.anomaly_scale
+    out["mag.hard_iron_ut"] = mag.hard_iron_ut
+    return {k: float(f"{v:.6g}") for k, v in out.items()}
+
+
 def _counts(sim: Simulation, images: bool) -> dict[str, int]:
     c = {
         "/vio/odom": len(sim.frame_t),
@@ -348,6 +398,10 @@ def summary(sim: Simulation, images: bool = True) -> dict[str, Any]:
             "splits": st.splits,
             "merges": st.merges,
             "deletes": st.deletes,
+        },
+        "figures": {
+            "mode": "drawn" if sim.sensor_draws else "nominal",
+            "values": effective_figures(sim),
         },
     }
 
@@ -501,6 +555,12 @@ def _scenario_json(sim: Simulation, images: bool, options: dict[str, Any]) -> di
             },
             "mag": {"hard_iron_t": [float(f"{x:.4e}") for x in sim.mag.hard_iron_t]},
         },
+        "figures": {
+            "mode": "drawn" if sim.sensor_draws else "nominal",
+            "values": effective_figures(sim),
+            "markers": len(sim.building.markers),
+            "tags": sim.tag_draws,
+        },
         "summary": summary(sim, images),
     }
 
@@ -517,11 +577,13 @@ def run(
     images: bool = True,
     camera_rate_hz: float | None = None,
     jpeg_quality: int | None = None,
+    sensor_draws: bool = False,
 ) -> dict[str, Any]:
     """Simulate `scenario` with `seed` and write the recording folder `out_dir`.
 
     `progress` is called with the fraction done (0..1). `duration_s` / `loops` shorten a
-    scenario; `images=False` leaves the camera topics out (fast). Returns the summary
+    scenario; `images=False` leaves the camera topics out (fast); `sensor_draws` draws the
+    sensor figures per seed (see `simulate`). Returns the summary
     (duration_s, path_length_m, message_counts, vio_drift, planes, ...) plus the wall-clock
     `sim_time_s`, `recording_bytes` and `out_dir`."""
     t_wall = time.perf_counter()
@@ -538,6 +600,7 @@ def run(
         loops=loops,
         camera_rate_hz=camera_rate_hz,
         jpeg_quality=jpeg_quality,
+        sensor_draws=sensor_draws,
     )
     options = {
         "duration_s": duration_s,
@@ -545,6 +608,7 @@ def run(
         "images": images,
         "camera_rate_hz": camera_rate_hz,
         "jpeg_quality": jpeg_quality,
+        "sensor_draws": bool(sensor_draws),
     }
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))

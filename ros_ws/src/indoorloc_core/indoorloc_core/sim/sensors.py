@@ -94,7 +94,12 @@ class VioParams:
     cov_twist_lin_mps: float = 0.05
     cov_twist_ang_rps: float = 0.02
     """Reported covariances: sigma_xy = hypot(floor, per_m * distance), sigma_z likewise,
-    sigma_yaw = hypot(floor, dps * elapsed), roll/pitch constant; twist constant."""
+    sigma_yaw = hypot(floor, dps * elapsed), roll/pitch constant; twist constant. They stay
+    at these nominal figures when the drift figures are drawn per seed (a VIO does not know
+    its own drift)."""
+    scale_error: float | None = None
+    """The constant distance scale error itself (None: drawn N(0, scale_sigma) per run; set
+    by the per-seed figure draws, sim/figures.py)."""
 
 
 @dataclass(frozen=True)
@@ -147,6 +152,8 @@ def vio_track(truth: Poses, p: VioParams, rng: np.random.Generator) -> VioTrack:
         (1.0 if rng.random() < 0.5 else -1.0),
     )
     scale0 = p.scale_sigma * float(rng.standard_normal())
+    if p.scale_error is not None:
+        scale0 = float(p.scale_error)  # the normal above is still drawn: streams unchanged
     bias_var = _ar1(rng, n, math.radians(p.yaw_bias_var_dps), p.yaw_bias_tau_s, dt)
     yaw_rw = math.radians(p.yaw_rw_deg_rt_s) * math.sqrt(dt) * rng.standard_normal(n)
     scale_var = _ar1(rng, n, p.scale_var_sigma, p.scale_tau_s, dt)
@@ -668,6 +675,11 @@ class ImuParams:
     gyro_bias_rw_rps_rt_s: float = 2e-5
     gyro_scale_sigma: float = 0.003
     gravity_mps2: float = GRAVITY_MPS2
+    gyro_bias0_rps: tuple[float, float, float] | None = None
+    gyro_scale_error: tuple[float, float, float] | None = None
+    accel_scale_error: tuple[float, float, float] | None = None
+    """The turn-on gyro bias and the per-axis scale errors themselves (None: drawn per run
+    from the sigmas above; set by the per-seed figure draws, sim/figures.py)."""
 
 
 @dataclass(frozen=True)
@@ -677,6 +689,8 @@ class ImuData:
     gyro: FloatArray
     accel_bias0: FloatArray
     gyro_bias0: FloatArray
+    accel_scale_error: FloatArray = field(default_factory=lambda: np.zeros(3))
+    gyro_scale_error: FloatArray = field(default_factory=lambda: np.zeros(3))
 
 
 def sensor_times(
@@ -697,6 +711,13 @@ def imu_samples(traj: Trajectory, p: ImuParams, rng: np.random.Generator) -> Imu
     bg0 = p.gyro_bias_rps * rng.standard_normal(3)
     sa = 1.0 + p.accel_scale_sigma * rng.standard_normal(3)
     sg = 1.0 + p.gyro_scale_sigma * rng.standard_normal(3)
+    # figures set from outside replace the draws above (still drawn: streams unchanged)
+    if p.gyro_bias0_rps is not None:
+        bg0 = np.asarray(p.gyro_bias0_rps, float).copy()
+    if p.accel_scale_error is not None:
+        sa = 1.0 + np.asarray(p.accel_scale_error, float)
+    if p.gyro_scale_error is not None:
+        sg = 1.0 + np.asarray(p.gyro_scale_error, float)
     dt = 1.0 / p.rate_hz
     ba = ba0 + np.cumsum(p.accel_bias_rw_mps2_rt_s * math.sqrt(dt) * rng.standard_normal((n, 3)), 0)
     bg = bg0 + np.cumsum(p.gyro_bias_rw_rps_rt_s * math.sqrt(dt) * rng.standard_normal((n, 3)), 0)
@@ -708,7 +729,7 @@ def imu_samples(traj: Trajectory, p: ImuParams, rng: np.random.Generator) -> Imu
     f_b = np.einsum("nji,nj->ni", r, f_map)
     accel = sa * f_b + ba + na
     gyro = sg * st.omega_b + bg + ng
-    return ImuData(t, accel, gyro, ba0, bg0)
+    return ImuData(t, accel, gyro, ba0, bg0, sa - 1.0, sg - 1.0)
 
 
 # =========================================================================== magnetometer
@@ -730,6 +751,9 @@ class MagParams:
     """Include the building's dipoles and spatial texture."""
     core_m: float = 0.25
     """Dipole fields are regularised as if the source had this size (no singularity)."""
+    anomaly_scale: float = 1.0
+    """Factor on the building's dipoles and texture (the disturbance level; drawn per seed
+    by sim/figures.py)."""
 
 
 @dataclass(frozen=True)
@@ -751,9 +775,10 @@ def earth_field(p: MagParams) -> FloatArray:
 
 def field_in_map(building: Building, pos: FloatArray, p: MagParams) -> FloatArray:
     """The true magnetic field (n, 3) in map at positions (n, 3): Earth + dipoles + texture."""
-    b = np.tile(earth_field(p), (len(pos), 1))
+    earth = earth_field(p)
+    b = np.zeros((len(pos), 3)) if p.anomaly_scale != 1.0 else np.tile(earth, (len(pos), 1))
     if not p.anomalies:
-        return b
+        return np.tile(earth, (len(pos), 1))
     for src in building.mag_sources:
         r = pos - np.asarray(src.position)
         m = np.asarray(src.moment_am2)
@@ -768,6 +793,8 @@ def field_in_map(building: Building, pos: FloatArray, p: MagParams) -> FloatArra
     if len(tex):
         arg = pos[:, :2] @ tex[:, :2].T + tex[:, 2]
         b += np.cos(arg) @ tex[:, 3:6]
+    if p.anomaly_scale != 1.0:
+        b = earth + p.anomaly_scale * b
     return b
 
 
