@@ -695,3 +695,16 @@ def test_magnetic_disturbance_scales_with_the_drawn_level() -> None:
     earth = sensors.earth_field(sensors.MagParams())
     assert np.allclose(two - earth, 2.0 * (one - earth), rtol=1e-9, atol=1e-15)
     assert np.abs(one - earth).max() > 1e-6
+
+
+def test_every_drawn_figure_is_documented() -> None:
+    from indoorloc_core.sim import figures
+
+    doc = (Path(__file__).resolve().parents[4] / "docs" / "simulator.md").read_text()
+    section = doc.split("## Per-seed figures", 1)[1].split("\n## ", 1)[0]
+    for r in figures.RANGES:
+        key = r.key
+        for a in "xyz":  # per-axis figures are documented as name_{x,y,z}
+            key = key.replace(f"_{a}_", "_{x,y,z}_") if key.endswith(f"_{a}_dps") else key
+            key = key[: -2] + "_{x,y,z}" if key.endswith(f"_{a}") else key
+        assert f"`{key}`" in section or f"(`{key}`;" in section, r.key
