@@ -684,7 +684,7 @@ def test_drawn_tag_layout_stays_on_the_walls_and_adds_head_on_tags() -> None:
     assert head_on >= 3
     # the symmetric corridor keeps its (absent) markers even with draws
     sym = scenario.simulate("corridor_symmetric", 2, duration_s=2.0, sensor_draws=True)
-    assert sym.building.markers == () and sym.tag_draws == {}
+    assert sym.building.markers == () and sym.tag_layout == {}
 
 
 def test_magnetic_disturbance_scales_with_the_drawn_level() -> None:

@@ -167,7 +167,7 @@ class Simulation:
     checkpoints: list[tuple[float, tuple[float, float]]]  # (time, surveyed point)
     sensor_draws: bool = False  # the figures were drawn per seed (sim/figures.py)
     figure_draws: dict[str, float] = field(default_factory=dict)  # the drawn values
-    tag_draws: dict[str, Any] = field(default_factory=dict)  # the drawn marker layout
+    tag_layout: dict[str, Any] = field(default_factory=dict)  # the drawn marker layout
 
 
 def simulate(
@@ -559,7 +559,7 @@ def _scenario_json(sim: Simulation, images: bool, options: dict[str, Any]) -> di
             "mode": "drawn" if sim.sensor_draws else "nominal",
             "values": effective_figures(sim),
             "markers": len(sim.building.markers),
-            "tags": sim.tag_draws,
+            "tags": sim.tag_layout,
         },
         "summary": summary(sim, images),
     }
