@@ -72,9 +72,31 @@ marker_locator:
     # How long after its last update a carried heading is used, seconds (0 .. 3600).
     # Default: 60.0. [ADVANCED]
     track_max_age_s: 60.0
-    # Growth of the carried heading's sigma (gyro bias), degrees per second (0 .. 10).
-    # Default: 0.2. [ADVANCED]
-    track_drift_deg_per_s: 0.2
+    # The carried heading is a small Kalman filter (docs/marker_locator.md, section 4): its
+    # state is the heading, the gyro bias (3 axes, rad/s) and the gyro scale error; every
+    # confident tag heading corrects the heading and teaches the bias; its sigma grows from
+    # the bias uncertainty and the gyro noise. With /vio/odom fresh, VIO's rotation between
+    # frames carries the heading instead of the gyro.
+    # Angle random walk of the gyro, degrees per sqrt(second) (0 .. 10). Phone MEMS gyros
+    # (BMI160 / LSM6DS class) are 0.005-0.01. Default: 0.01. [ADVANCED]
+    track_gyro_noise_deg_per_sqrt_s: 0.01
+    # Prior sigma of each axis of the gyro bias before tag headings teach it, degrees per
+    # second (0 .. 30). A raw phone gyro: ~1 (0.3-1 is common; unknown until learnt).
+    # Default: 1.0.
+    track_gyro_bias_sigma_deg_per_s: 1.0
+    # Random walk of the gyro bias, degrees per second per sqrt(second) (0 .. 1).
+    # Default: 0.002. [ADVANCED]
+    track_gyro_bias_rw_deg_per_s_sqrt_s: 0.002
+    # Prior sigma of the gyro's scale-factor error, a fraction (0 .. 0.5). Default: 0.01.
+    # [ADVANCED]
+    track_gyro_scale_sigma: 0.01
+    # Yaw random walk of a heading carried by /vio/odom's rotation between frames, degrees
+    # per sqrt(second) (0 .. 10); chosen on simulator seeds 0-2 (0.2 / 0.5 / 1.0 tried).
+    # Default: 0.5. [ADVANCED]
+    track_vio_yaw_noise_deg_per_sqrt_s: 0.5
+    # /vio/odom older than this no longer carries the heading: the gyro does, seconds
+    # (0 .. 10). Default: 0.2. [ADVANCED]
+    track_vio_timeout_s: 0.2
     # Time constant of the gravity filter (complementary with the gyro, low-pass without),
     # seconds (0.01 .. 60). Default: 1.0. [ADVANCED]
     gravity_tau_s: 1.0

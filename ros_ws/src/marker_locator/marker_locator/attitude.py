@@ -164,85 +164,292 @@ def camera_yaw_from_orientation(quat: tuple[float, float, float, float],
     return math.atan2(float(axis[1]), float(axis[0]))
 
 
+@dataclass(frozen=True)
+class VioSample:
+    """What one `/vio/odom` message gives the tracker: base_link's orientation in `odom`."""
+
+    stamp_ns: int
+    quat: tuple[float, float, float, float]  # (x, y, z, w)
+
+
+def vio_sample(msg: Any, stamp_ns: int) -> VioSample | None:
+    """Adapter: `nav_msgs/Odometry` (`/vio/odom`) -> VioSample, or None when its orientation
+    is not a finite quaternion of unit-ish norm (a bad message: the caller counts it)."""
+    q = msg.pose.pose.orientation
+    quat = (float(q.x), float(q.y), float(q.z), float(q.w))
+    n = math.sqrt(sum(v * v for v in quat))
+    if not (math.isfinite(n) and 0.5 < n < 2.0):
+        return None
+    return VioSample(int(stamp_ns), (quat[0] / n, quat[1] / n, quat[2] / n, quat[3] / n))
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    """The heading tracker's noise model and limits (the node's `track_*` parameters)."""
+
+    gyro_noise_rad_per_sqrt_s: float = math.radians(0.01)  # angle random walk
+    bias_sigma_rad_per_s: float = math.radians(1.0)  # prior of each gyro-bias axis
+    bias_rw_rad_per_s_sqrt_s: float = math.radians(0.002)  # bias random walk
+    scale_sigma: float = 0.01  # prior of the gyro's scale-factor error
+    vio_yaw_noise_rad_per_sqrt_s: float = math.radians(0.5)  # VIO's yaw random walk
+    vio_timeout_s: float = 0.2  # VIO older than this: the gyro carries the heading
+    tag_bias_sigma_rad: float = math.radians(1.0)  # a tag view's slowly varying heading error
+    tag_bias_tau_s: float = 10.0  # its correlation time (same tags)
+    max_age_s: float = 60.0  # a track not updated for this long ends
+    max_gap_s: float = 0.5  # a gyro gap longer than this ends the track
+    gate: float = 4.0  # an innovation beyond gate x sigma restarts the track
+
+
+def _exp_so3(wx: float, wy: float, wz: float) -> FloatArray:
+    """Exp([w]x) = I + sin(th) K + (1 - cos(th)) K^2, K = [w / th]x, K^2 = k k' - I."""
+    th = math.sqrt(wx * wx + wy * wy + wz * wz)
+    if th <= 1e-12:
+        return np.eye(3)
+    x, y, z = wx / th, wy / th, wz / th
+    s, c1 = math.sin(th), 1.0 - math.cos(th)
+    return np.array([
+        [1.0 - c1 * (y * y + z * z), c1 * x * y - s * z, c1 * x * z + s * y],
+        [c1 * x * y + s * z, 1.0 - c1 * (x * x + z * z), c1 * y * z - s * x],
+        [c1 * x * z - s * y, c1 * y * z + s * x, 1.0 - c1 * (x * x + y * y)]])
+
+
+def _rot_z(a: float) -> FloatArray:
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _wrap(a: float) -> float:
+    return math.atan2(math.sin(a), math.cos(a))
+
+
 class HeadingTracker:
-    """A small heading filter between tag sightings: the device rotation from the last
-    confident tag heading, carried forward by the gyro.
+    """The device's heading between tag sightings: a small error-state Kalman filter.
 
-    Predict (every IMU sample with a gyro): R_map_base <- R_map_base Exp(w dt) and
-    sigma <- sigma + drift dt (a gyro bias makes the yaw error grow linearly).
-    Update (a tag heading yaw_m with sigma_m and its rotation R_m): inverse-variance
-    weighting, w = sigma^2 / (sigma^2 + sigma_m^2), yaw <- yaw + w (yaw_m - yaw),
-    sigma^2 <- (1 - w) sigma^2; the tilt is the measurement's. A measurement more than
-    `gate` sigmas away restarts the track from it. The track ends after a gyro gap longer
-    than `max_gap_s`, or `max_age_s` after its last update."""
+    Nominal state: R = R_map_base (the last confident tag headings carried forward), the
+    gyro bias b (rad/s, body axes), the gyro scale-factor error s and c, the heading error
+    shared by successive views of the same tags (the resection's systematic part: corner
+    bias, the camera model; a first-order Gauss-Markov process, sigma `tag_bias_sigma`,
+    correlation time `tag_bias_tau_s`, independent for another set of tags). Error state
+    x = [dyaw, db_x, db_y, db_z, ds, dc] (dyaw about map +z), covariance P (6x6). Without c,
+    ten frames of one tag would count as ten independent headings: the filter would claim a
+    tenth of their error and learn a bias from the drift of that error as the view changes.
 
-    def __init__(self, drift_rad_per_s: float, max_age_s: float, max_gap_s: float,
-                 gate: float = 4.0) -> None:
-        self.drift = float(drift_rad_per_s)
-        self.max_age_s = float(max_age_s)
-        self.max_gap_s = float(max_gap_s)
-        self.gate = float(gate)
+    Gyro model: w_meas = (1 + s) w_true + b + n, n white (`gyro_noise`, rad/sqrt(s)).
+    Predict with the gyro (a sample w over dt, `u` the up direction in base_link from the
+    gravity filter):
+        w_c = (w - b) / (1 + s)                 the corrected rate
+        R <- R Exp(w_c dt), then levelled       (gravity observes roll and pitch: R is
+                                                 turned about a horizontal axis so that
+                                                 R u = +z; its yaw is untouched)
+        dyaw' = dyaw - dt u.db - dt (u.w_c) ds  (only the rate about the vertical moves
+                                                 the heading)
+        F = I, F[0, 1:4] = -dt u^T, F[0, 4] = -dt u.w_c
+        Q = diag(q_g dt, q_b dt, q_b dt, q_b dt, 0)
+        P <- F P F^T + Q
+    Predict with VIO (`/vio/odom` fresh, i.e. its last message less than `vio_timeout_s`
+    old): R is carried by VIO's rotation between its frames, dR = R_odom_base(t0)^T
+    R_odom_base(t1), which replaces the gyro's rotation G integrated over the same
+    interval (R <- R G^T dR: the corrections applied in between are left-multiplied in the
+    map frame, so they commute with it); between VIO messages the gyro bridges, and P grows
+    by the VIO yaw noise instead (F = I, Q[0, 0] = q_vio dt: the gyro bias does not move a
+    VIO-carried heading).
+    Update with a tag heading z (optical-axis yaw, white variance r) of tags `key`: first c
+    is carried from the last update, c <- phi c, P_c. <- phi P_c., P_cc += sig_c^2 (1 -
+    phi^2), phi = exp(-dt / tau) (phi = 0 for other tags: c restarts from its prior); then
+    h = the optical-axis yaw of R plus c, H = [1, 0, 0, 0, 0, 1] (a left rotation Rz(d)
+    turns the optical axis's yaw by d),
+        v = wrap(z - h),  S = H P H^T + r,  K = P H^T / S
+        x = K v:  R <- Rz(x_0) R,  b <- b + x_1:4,  s <- s + x_4,  c <- c + x_5
+        P <- (I - K H) P (I - K H)^T + K r K^T        (Joseph form)
+    so every confident tag heading also teaches the bias (through the cross-covariance the
+    predictions built between dyaw and db). A measurement more than `gate` sigmas of S away
+    restarts the heading from it (P's heading row and column reset, r on the diagonal) but
+    keeps the bias it has learnt: a sensor's bias outlives one track. The track ends after a
+    gyro gap longer than `max_gap_s` (without VIO) or `max_age_s` after its last update; the
+    bias estimate stays, its variance growing by the random walk."""
+
+    def __init__(self, config: TrackerConfig | None = None) -> None:
+        self.config = config if config is not None else TrackerConfig()
+        c = self.config
         self.r_map_base: FloatArray | None = None
-        self.sigma_rad = 0.0
-        self.stamp_ns = 0  # last gyro sample
+        self.bias = np.zeros(3)  # rad/s, body axes
+        self.scale = 0.0
+        self.p = np.diag([0.0, *[c.bias_sigma_rad_per_s ** 2] * 3, c.scale_sigma ** 2,
+                          c.tag_bias_sigma_rad ** 2])
+        self.tag_bias = 0.0
+        self.key: tuple[int, ...] = ()  # the tags of the last update
+        self.stamp_ns = 0  # the time R and P refer to (last propagation)
         self.updated_ns = 0  # last measurement
+        self.dropped = 0  # non-finite gyro / VIO samples ignored
+        self._gyro: tuple[float, float, float] | None = None  # last finite rate sample
+        self._vio: VioSample | None = None  # the VIO anchor: R was carried to its stamp
+        self._g = np.eye(3)  # gyro rotation integrated since the VIO anchor
+        self._timed = False  # stamp_ns set by a sample
+
+    @property
+    def sigma_rad(self) -> float:
+        return math.sqrt(max(float(self.p[0, 0]), 0.0))
 
     def reset(self) -> None:
         self.r_map_base = None
 
-    def on_gyro(self, stamp_ns: int, gyro: FloatArray | None) -> None:
-        if self.r_map_base is None:
+    def _vio_live(self, stamp_ns: int) -> bool:
+        return self._vio is not None and \
+            (stamp_ns - self._vio.stamp_ns) * 1e-9 <= self.config.vio_timeout_s
+
+    def _rotate(self, w: tuple[float, float, float], dt: float, up: FloatArray | None) -> None:
+        """R <- R Exp(w_c dt) (levelled), G <- G Exp(w_c dt), P predicted (class doc)."""
+        c = self.config
+        k = 1.0 / (1.0 + self.scale)
+        wc = ((w[0] - self.bias[0]) * k, (w[1] - self.bias[1]) * k, (w[2] - self.bias[2]) * k)
+        step = _exp_so3(wc[0] * dt, wc[1] * dt, wc[2] * dt)
+        self._g = self._g @ step
+        f = np.eye(6)
+        q = np.zeros(6)
+        q[1:4] = c.bias_rw_rad_per_s_sqrt_s ** 2 * dt
+        if self.r_map_base is not None:
+            self.r_map_base = self.r_map_base @ step
+            if up is not None:
+                self.r_map_base = _level(self.r_map_base, up)
+            if self._vio_live(self.stamp_ns):
+                q[0] = c.vio_yaw_noise_rad_per_sqrt_s ** 2 * dt  # VIO will carry it
+            else:
+                u = up if up is not None else self.r_map_base.T[:, 2]
+                f[0, 1:4] = -dt * u  # dyaw' = dyaw - dt u.db - dt (u.w_c) ds
+                f[0, 4] = -dt * float(u @ np.array(wc))
+                q[0] = c.gyro_noise_rad_per_sqrt_s ** 2 * dt
+        self.p = f @ self.p @ f.T + np.diag(q)  # P <- F P F^T + Q
+
+    def on_gyro(self, stamp_ns: int, gyro: FloatArray | None,
+                up_base: FloatArray | None = None) -> None:
+        """One IMU sample (rate in rad/s, base_link) and the up direction in base_link
+        (None: not levelled). Non-finite rates are ignored and counted."""
+        if gyro is None:
             return
-        if gyro is None or not np.all(np.isfinite(gyro)) or \
-                (stamp_ns - self.stamp_ns) * 1e-9 > self.max_gap_s:
-            self.r_map_base = None
+        w = (float(gyro[0]), float(gyro[1]), float(gyro[2]))
+        if not all(math.isfinite(v) for v in w):
+            self.dropped += 1
             return
+        if self._timed and stamp_ns <= self.stamp_ns:
+            return  # out of order, repeated, or already covered by VIO
         dt = (stamp_ns - self.stamp_ns) * 1e-9
-        if dt <= 0.0:
+        gap = not self._timed or dt > self.config.max_gap_s
+        if gap:
+            if self.r_map_base is not None and not self._vio_live(stamp_ns):
+                self.r_map_base = None  # a gyro gap without VIO ends the track
+            self._rotate(w, 0.0, up_base)
+            # the bias still random-walks while nothing is carried
+            self.p[1:4, 1:4] += np.eye(3) * self.config.bias_rw_rad_per_s_sqrt_s ** 2 * (
+                dt if self._timed else 0.0)
+        else:
+            self._rotate(w, dt, up_base)
+        self._gyro = w
+        self.stamp_ns = int(stamp_ns)
+        self._timed = True
+
+    def on_vio(self, s: VioSample) -> None:
+        """One `/vio/odom` orientation: carry R by VIO's rotation since the anchor."""
+        if not all(math.isfinite(v) for v in s.quat):
+            self.dropped += 1
             return
-        wx, wy, wz = (float(v) * dt for v in gyro)
-        th = math.sqrt(wx * wx + wy * wy + wz * wz)
-        if th > 1e-12:  # Exp(w dt) = I + sin(th) K + (1 - cos(th)) K^2, K = [w / th]x
-            x, y, z = wx / th, wy / th, wz / th
-            s, c1 = math.sin(th), 1.0 - math.cos(th)  # K^2 = k k' - I
-            self.r_map_base = self.r_map_base @ np.array([
-                [1.0 - c1 * (y * y + z * z), c1 * x * y - s * z, c1 * x * z + s * y],
-                [c1 * x * y + s * z, 1.0 - c1 * (x * x + z * z), c1 * y * z - s * x],
-                [c1 * x * z - s * y, c1 * y * z + s * x, 1.0 - c1 * (x * x + y * y)]])
-        self.sigma_rad += self.drift * dt
-        self.stamp_ns = stamp_ns
+        prev = self._vio
+        if prev is not None and s.stamp_ns <= prev.stamp_ns:
+            return  # out of order
+        if self._timed and s.stamp_ns < self.stamp_ns:  # the gyro is already past it: re-anchor later
+            self._vio = None
+            return
+        if self._gyro is not None and s.stamp_ns > self.stamp_ns and \
+                (s.stamp_ns - self.stamp_ns) * 1e-9 <= self.config.max_gap_s:
+            # the last rate held up to the VIO stamp, so G covers exactly [t0, t1]
+            self._rotate(self._gyro, (s.stamp_ns - self.stamp_ns) * 1e-9, None)
+            self.stamp_ns = s.stamp_ns
+        bridged = prev is not None and \
+            (s.stamp_ns - prev.stamp_ns) * 1e-9 <= self.config.vio_timeout_s
+        if bridged and self.r_map_base is not None and prev is not None:
+            d_r = rotmat_from_quat(prev.quat).T @ rotmat_from_quat(s.quat)
+            self.r_map_base = self.r_map_base @ self._g.T @ d_r  # R <- R G^T dR
+        self._vio = s
+        self._g = np.eye(3)
+        self.stamp_ns = max(self.stamp_ns, s.stamp_ns) if self._timed else s.stamp_ns
+        self._timed = True
 
     def prior(self, stamp_ns: int, r_base_cam: FloatArray) -> tuple[float, float, FloatArray
                                                                      ] | None:
         """(yaw of the optical axis, sigma, R_map_base) now, or None without a track."""
         if self.r_map_base is None:
             return None
-        if abs(stamp_ns - self.stamp_ns) * 1e-9 > self.max_gap_s or \
-                (stamp_ns - self.updated_ns) * 1e-9 > self.max_age_s:
+        if abs(stamp_ns - self.stamp_ns) * 1e-9 > self.config.max_gap_s or \
+                (stamp_ns - self.updated_ns) * 1e-9 > self.config.max_age_s:
             return None
         axis = self.r_map_base @ r_base_cam[:, 2]
         if math.hypot(axis[0], axis[1]) < 0.2:
             return None
         return math.atan2(float(axis[1]), float(axis[0])), self.sigma_rad, self.r_map_base
 
-    def update(self, stamp_ns: int, gyro_stamp_ns: int, r_map_base: FloatArray,
-               yaw_cam_rad: float, sigma_rad: float, r_base_cam: FloatArray) -> None:
-        """Fuse a tag heading (the camera's yaw `yaw_cam_rad` of rotation `r_map_base`)."""
+    def _carry_tag_bias(self, stamp_ns: int, key: tuple[int, ...]) -> None:
+        """c <- phi c with its covariance (class doc); phi = 0 for another set of tags."""
+        c = self.config
+        dt = max((stamp_ns - self.updated_ns) * 1e-9, 0.0)
+        phi = math.exp(-dt / c.tag_bias_tau_s) if key == self.key and c.tag_bias_tau_s > 0 \
+            else 0.0
+        self.tag_bias *= phi
+        self.p[5, :] *= phi
+        self.p[:, 5] *= phi
+        self.p[5, 5] += c.tag_bias_sigma_rad ** 2 * (1.0 - phi * phi)
+        self.key = key
+
+    def update(self, stamp_ns: int, r_map_base: FloatArray, yaw_cam_rad: float,
+               sigma_rad: float, r_base_cam: FloatArray, key: tuple[int, ...] = ()) -> str:
+        """Fuse a tag heading (the camera's yaw `yaw_cam_rad` of rotation `r_map_base`,
+        white standard deviation `sigma_rad`, from the tags `key`); returns "start",
+        "restart", "update" or "rejected"."""
+        r = float(sigma_rad) ** 2
+        if not (math.isfinite(yaw_cam_rad) and math.isfinite(r) and r > 0.0
+                and np.all(np.isfinite(r_map_base))):
+            return "rejected"
         p = self.prior(stamp_ns, r_base_cam)
-        if p is None:
-            self.r_map_base, self.sigma_rad = np.array(r_map_base), float(sigma_rad)
-        else:
-            yaw, sig, _ = p
-            d = math.atan2(math.sin(yaw_cam_rad - yaw), math.cos(yaw_cam_rad - yaw))
-            if abs(d) > self.gate * math.hypot(sig, sigma_rad):
-                self.r_map_base, self.sigma_rad = np.array(r_map_base), float(sigma_rad)
-            else:
-                w = sig * sig / (sig * sig + sigma_rad * sigma_rad)
-                # yaw_new = yaw_m - (1 - w) d: the measurement turned back towards the track
-                a = -(1.0 - w) * d
-                c, s = math.cos(a), math.sin(a)
-                rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-                self.r_map_base = rz @ np.asarray(r_map_base)
-                self.sigma_rad = math.sqrt((1.0 - w) * sig * sig)
-        self.stamp_ns = max(self.stamp_ns, gyro_stamp_ns)
-        self.updated_ns = stamp_ns
+        self._carry_tag_bias(stamp_ns, tuple(key))
+        self.updated_ns = int(stamp_ns)
+        if p is not None:
+            v = _wrap(yaw_cam_rad - p[0] - self.tag_bias)  # v = z - h
+            s = float(self.p[0, 0] + 2.0 * self.p[0, 5] + self.p[5, 5]) + r  # H P H^T + R
+            if abs(v) <= self.config.gate * math.sqrt(s):
+                k = (self.p[:, 0] + self.p[:, 5]) / s  # K = P H^T S^-1
+                x = k * v
+                assert self.r_map_base is not None
+                self.r_map_base = _rot_z(float(x[0])) @ self.r_map_base
+                self.bias = self.bias + x[1:4]
+                self.scale += float(x[4])
+                self.tag_bias += float(x[5])
+                a = np.eye(6)
+                a[:, 0] -= k  # I - K H
+                a[:, 5] -= k
+                self.p = a @ self.p @ a.T + r * np.outer(k, k)  # Joseph form
+                self.p = 0.5 * (self.p + self.p.T)
+                return "update"
+        kind = "start" if p is None else "restart"
+        # the heading restarts from the measurement: yaw = z - c, c from its prior
+        self.r_map_base = _rot_z(-self.tag_bias) @ np.array(r_map_base, dtype=np.float64)
+        self.p[0, :] = 0.0
+        self.p[:, 0] = 0.0
+        self.p[0, 0] = r + float(self.p[5, 5])
+        self.p[0, 5] = self.p[5, 0] = -float(self.p[5, 5])  # yaw = z - c
+        self.stamp_ns = max(self.stamp_ns, int(stamp_ns)) if self._timed else int(stamp_ns)
+        self._timed = True
+        return kind
+
+
+def _level(r_map_base: FloatArray, up_base: FloatArray) -> FloatArray:
+    """R turned (right-multiplied by the smallest body rotation) so that R u = +z."""
+    a = r_map_base.T[:, 2]  # where R puts +z, in body
+    n = float(np.linalg.norm(up_base))
+    if not (math.isfinite(n) and n > 0.5):
+        return r_map_base
+    u = up_base / n
+    ax = np.cross(u, a)  # C u = a, C = Exp(angle * axis)
+    sn = float(np.linalg.norm(ax))
+    if sn < 1e-12:
+        return r_map_base
+    ang = math.atan2(sn, float(u @ a))
+    ax = ax * (ang / sn)
+    return np.asarray(r_map_base @ _exp_so3(float(ax[0]), float(ax[1]), float(ax[2])))

@@ -68,17 +68,17 @@ class Records:
 
 
 def collect(bags: Sequence[str | os.PathLike[str]], make_locator: Callable[[str], MarkerLocator],
-            methods: Sequence[str] = METHODS) -> Records:
+            methods: Sequence[str] = METHODS, vio: bool = True) -> Records:
     """Replay each recording with a fresh locator (`make_locator(bag)`, its marker table
-    set) and compare with the truth."""
+    set) and compare with the truth; `vio=False` leaves `/vio/odom` out."""
     rec = Records()
     for bag in bags:
-        _collect_one(bag, make_locator(str(bag)), rec, methods)
+        _collect_one(bag, make_locator(str(bag)), rec, methods, vio)
     return rec
 
 
 def _collect_one(bag: str | os.PathLike[str], loc: MarkerLocator, rec: Records,
-                 methods: Sequence[str]) -> None:
+                 methods: Sequence[str], vio: bool = True) -> None:
     truth = Truth.from_bag(bag)
     mnt = loc.config.mounting
     sig_px = loc.config.resolve.sigma_px
@@ -131,7 +131,7 @@ def _collect_one(bag: str | os.PathLike[str], loc: MarkerLocator, rec: Records,
         for reason in res.refused.values():
             rec.refused[reason] = rec.refused.get(reason, 0) + 1
 
-    replay(bag, loc, on_frame, methods)
+    replay(bag, loc, on_frame, methods, vio=vio)
 
 
 def fit_radial(d_est: FloatArray, d_true: FloatArray, ang: FloatArray, floor_m: float

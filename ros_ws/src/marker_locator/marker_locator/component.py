@@ -35,7 +35,7 @@ from indoorloc_core import msgs
 from indoorloc_core.component import Component, Output, ParameterError, ParamSpec
 from indoorloc_core.errors import IndoorlocError
 
-from .attitude import ImuSample, Mounting, imu_sample
+from .attitude import ImuSample, Mounting, TrackerConfig, VioSample, imu_sample, vio_sample
 from .detection import DetectorConfig, TagDetector
 from .errors import ImageError
 from .estimators import DistanceNet
@@ -53,6 +53,7 @@ INFO_TOPIC = "/camera/camera_info"
 IMU_TOPIC = "/imu/data"
 MARKERS_TOPIC = "/map/markers"
 PDR_TOPIC = "/pdr/odom"
+VIO_TOPIC = "/vio/odom"
 #: IMU samples are applied this long (stamp time) after the newest one, so that a frame
 #: delivered late still sees exactly the IMU state at its stamp
 IMU_LAG_S = 0.25
@@ -91,8 +92,18 @@ PARAMS: tuple[ParamSpec, ...] = (
               "to resolve later ambiguous views"),
     ParamSpec("track_max_age_s", 60.0, "how long a carried heading is used (s)", min=0.0,
               max=3600.0),
-    ParamSpec("track_drift_deg_per_s", 0.2, "growth of a carried heading's sigma (deg/s)",
-              min=0.0, max=10.0),
+    ParamSpec("track_gyro_noise_deg_per_sqrt_s", 0.01, "the tracker's gyro angle random "
+              "walk (deg/sqrt(s))", min=0.0, max=10.0),
+    ParamSpec("track_gyro_bias_sigma_deg_per_s", 1.0, "prior sigma of each gyro-bias axis "
+              "before tags teach it (deg/s)", min=0.0, max=30.0),
+    ParamSpec("track_gyro_bias_rw_deg_per_s_sqrt_s", 0.002, "random walk of the gyro bias "
+              "(deg/s/sqrt(s))", min=0.0, max=1.0),
+    ParamSpec("track_gyro_scale_sigma", 0.01, "prior sigma of the gyro's scale-factor error "
+              "(fraction)", min=0.0, max=0.5),
+    ParamSpec("track_vio_yaw_noise_deg_per_sqrt_s", 0.5, "yaw random walk of a heading "
+              "carried by /vio/odom's rotation (deg/sqrt(s))", min=0.0, max=10.0),
+    ParamSpec("track_vio_timeout_s", 0.2, "/vio/odom older than this: the gyro carries the "
+              "heading (s)", min=0.0, max=10.0),
     ParamSpec("gravity_tau_s", 1.0, "time constant of the gravity filter (s)", min=0.01,
               max=60.0),
     ParamSpec("gravity_max_gap_s", 0.5, "an IMU gap longer than this restarts the gravity "
@@ -147,8 +158,17 @@ def locator_config(cfg: Mapping[str, Any], cov: CovarianceModel) -> LocatorConfi
         external_heading_sigma_rad=math.radians(cfg["heading_sigma_deg"]),
         heading_max_age_s=cfg["heading_max_age_s"],
         gravity_tau_s=cfg["gravity_tau_s"], gravity_max_gap_s=cfg["gravity_max_gap_s"],
-        track_heading=cfg["track_heading"], track_max_age_s=cfg["track_max_age_s"],
-        track_drift_rad_per_s=math.radians(cfg["track_drift_deg_per_s"]),
+        track_heading=cfg["track_heading"],
+        tracker=TrackerConfig(
+            gyro_noise_rad_per_sqrt_s=math.radians(cfg["track_gyro_noise_deg_per_sqrt_s"]),
+            bias_sigma_rad_per_s=math.radians(cfg["track_gyro_bias_sigma_deg_per_s"]),
+            bias_rw_rad_per_s_sqrt_s=math.radians(cfg["track_gyro_bias_rw_deg_per_s_sqrt_s"]),
+            scale_sigma=cfg["track_gyro_scale_sigma"],
+            vio_yaw_noise_rad_per_sqrt_s=math.radians(
+                cfg["track_vio_yaw_noise_deg_per_sqrt_s"]),
+            vio_timeout_s=cfg["track_vio_timeout_s"], max_age_s=cfg["track_max_age_s"],
+            max_gap_s=cfg["gravity_max_gap_s"],
+        ),
         min_distance_m=cfg["min_distance_m"], max_distance_m=cfg["max_distance_m"],
         max_sigma_m=cfg["max_sigma_m"],
     )
@@ -177,6 +197,7 @@ class MarkerLocatorComponent(Component):
         IMU_TOPIC: "sensor_msgs/msg/Imu",
         MARKERS_TOPIC: "visualization_msgs/msg/MarkerArray",
         PDR_TOPIC: "nav_msgs/msg/Odometry",
+        VIO_TOPIC: "nav_msgs/msg/Odometry",
     }
     outputs = {FIX_TOPIC: "geometry_msgs/msg/PoseWithCovarianceStamped"}
     params = PARAMS
@@ -189,7 +210,8 @@ class MarkerLocatorComponent(Component):
         self.has_table = False
         self._told: set[str] = set()
         self.last_fix: Any = None
-        self._imu: deque[ImuSample] = deque()  # received, not yet applied (stamp order)
+        # IMU and VIO samples received, not yet applied (stamp order)
+        self._imu: deque[ImuSample | VioSample] = deque()
         self._last_imu_ns: int | None = None
         self._waiting: list[Frame] = []  # frames waiting for their IMU context
 
@@ -237,10 +259,18 @@ class MarkerLocatorComponent(Component):
             if topic == IMU_TOPIC:
                 s = imu_sample(msg, stamp_ns)
                 if self._last_imu_ns is None or s.stamp_ns > self._last_imu_ns:
-                    self._imu.append(s)
+                    self._queue(s)
                     self._last_imu_ns = s.stamp_ns
                 elif s.stamp_ns != self._last_imu_ns:  # late: keep the buffer in order
-                    self._imu = deque(sorted([*self._imu, s], key=lambda x: x.stamp_ns))
+                    self._queue(s)
+                return self._pump(stamp_ns)
+            if topic == VIO_TOPIC:
+                v = vio_sample(msg, stamp_ns)
+                if v is None:
+                    self.drop("bad_vio", f"{VIO_TOPIC}: message dropped: orientation not a "
+                              "finite quaternion (counted as bad_vio)")
+                    return []
+                self._queue(v)
                 return self._pump(stamp_ns)
             if topic == MARKERS_TOPIC:
                 self._on_markers(msg)
@@ -283,7 +313,7 @@ class MarkerLocatorComponent(Component):
             if not (imu_past or now_ns - fr.stamp_ns > gap_ns):
                 break
             while self._imu and self._imu[0].stamp_ns <= fr.stamp_ns:
-                self.locator.on_imu(self._imu.popleft())
+                self._apply(self._imu.popleft())
             self._waiting.pop(0)
             try:
                 outs.extend(self._frames([fr]))
@@ -293,8 +323,21 @@ class MarkerLocatorComponent(Component):
         if self._waiting:
             horizon = min(horizon, self._waiting[0].stamp_ns)
         while self._imu and self._imu[0].stamp_ns <= horizon:
-            self.locator.on_imu(self._imu.popleft())
+            self._apply(self._imu.popleft())
         return outs
+
+    def _queue(self, s: ImuSample | VioSample) -> None:
+        """Hold a sample until it is applied, keeping the buffer in stamp order."""
+        if not self._imu or s.stamp_ns >= self._imu[-1].stamp_ns:
+            self._imu.append(s)
+        else:
+            self._imu = deque(sorted([*self._imu, s], key=lambda x: x.stamp_ns))
+
+    def _apply(self, s: ImuSample | VioSample) -> None:
+        if isinstance(s, VioSample):
+            self.locator.on_vio(s)
+        else:
+            self.locator.on_imu(s)
 
     def _on_markers(self, msg: Any) -> None:
         specs, family, skipped = markers_from_array(msg)

@@ -29,6 +29,8 @@ from .attitude import (
     HeadingTracker,
     ImuSample,
     Mounting,
+    TrackerConfig,
+    VioSample,
     camera_yaw_from_orientation,
 )
 from .detection import Detection, DetectorConfig, TagDetector
@@ -68,8 +70,7 @@ class LocatorConfig:
     gravity_tau_s: float = 1.0
     gravity_max_gap_s: float = 0.5
     track_heading: bool = True
-    track_max_age_s: float = 60.0
-    track_drift_rad_per_s: float = math.radians(0.2)
+    tracker: TrackerConfig = field(default_factory=TrackerConfig)
     track_max_sigma_rad: float = math.radians(2.0)
     heading_gate_sigma: float = 4.0  # tag and other heading further apart: no fix
     min_distance_m: float = 0.2
@@ -156,8 +157,7 @@ class MarkerLocator:
         self._imu_orientation: tuple[int, tuple[float, float, float, float], float | None] | None
         self._imu_orientation = None
         self._pdr: tuple[int, tuple[float, float, float, float], float | None] | None = None
-        self.tracker = HeadingTracker(config.track_drift_rad_per_s, config.track_max_age_s,
-                                      config.gravity_max_gap_s)
+        self.tracker = HeadingTracker(config.tracker)
         self.stats = LocatorStats()
 
     # ---------------------------------------------------------------- inputs
@@ -170,7 +170,12 @@ class MarkerLocator:
         if s.orientation is not None:
             self._imu_orientation = (s.stamp_ns, s.orientation, s.yaw_var_rad2)
         if self.config.track_heading:
-            self.tracker.on_gyro(s.stamp_ns, s.gyro)
+            self.tracker.on_gyro(s.stamp_ns, s.gyro, self.gravity.up_at(s.stamp_ns))
+
+    def on_vio(self, s: VioSample) -> None:
+        """One `/vio/odom` orientation: the heading tracker's rotation between frames."""
+        if self.config.track_heading:
+            self.tracker.on_vio(s)
 
     def on_pdr(self, stamp_ns: int, quat: tuple[float, float, float, float],
                yaw_var_rad2: float | None) -> None:
@@ -270,20 +275,25 @@ class MarkerLocator:
                 for t in tags:
                     t.distances["pnp"] = float(np.linalg.norm(
                         np.array([t.spec.x, t.spec.y, t.spec.z]) - pose.p_map_cam))
+        # the tracker takes this frame's tag heading first: its posterior is then the
+        # frame's heading (tag and track fused once, with their shared systematic error)
+        fused = False
+        if out.resolution is not None and self._maybe_track(stamp_ns, out.resolution, tags) \
+                and track is not None:
+            track = self.tracked_heading(stamp_ns)
+            fused = track is not None
         sigma_b = self.cov_model.bearing_sigma_px / math.sqrt(camera.fx * camera.fy)
         for method in want:
             if method not in METHODS:
                 raise MarkerLocatorError(f"unknown method {method!r}")
             fix, reason = self._fix(stamp_ns, method, tags, ext, track, up_cam,
-                                    out.resolution, sigma_b)
+                                    out.resolution, sigma_b, fused)
             if fix is None:
                 out.refused[method] = reason
                 self.stats.refused[reason] = self.stats.refused.get(reason, 0) + 1
             else:
                 out.fixes[method] = fix
                 self.stats.fixes += 1
-        if out.resolution is not None:  # after the fixes: a frame never fuses itself twice
-            self._maybe_track(stamp_ns, out.resolution, tags)
         return out
 
     def tag_yaw_sigma(self, pose: CameraPose, tags: Sequence[TagEstimate]) -> float:
@@ -296,23 +306,26 @@ class MarkerLocator:
         return self.cov_model.tag_yaw_sigma(math.sqrt(max(float(pose.cov[2, 2]), 1e-12)), theta)
 
     def _maybe_track(self, stamp_ns: int, res: Resolution, tags: Sequence[TagEstimate]
-                     ) -> None:
+                     ) -> bool:
         """Feed the tracker with a heading the resection found on its own (one candidate,
-        or one clearly cheaper) and that is precise enough."""
+        or one clearly cheaper) and that is precise enough; True when the tracker took it
+        (its posterior then holds this frame's heading)."""
         c = self.config
         pose = res.pose
         if not c.track_heading or pose is None or res.status not in ("unique", "margin"):
-            return
+            return False
         sigma = self.tag_yaw_sigma(pose, tags)
         if not sigma <= c.track_max_sigma_rad or self.gravity.stamp_ns is None:
-            return
-        self.tracker.update(stamp_ns, self.gravity.stamp_ns,
-                            pose.r_map_cam @ c.mounting.r_base_cam.T, pose.yaw_rad, sigma,
-                            c.mounting.r_base_cam)
+            return False
+        key = tuple(sorted(t.spec.id for t in tags))
+        kind = self.tracker.update(stamp_ns, pose.r_map_cam @ c.mounting.r_base_cam.T,
+                                   pose.yaw_rad, sigma, c.mounting.r_base_cam, key)
+        return kind == "update"
 
     def heading(
         self, ext: tuple[float, float, str] | None, track: tuple[float, float] | None,
         up_cam: FloatArray | None, res: Resolution | None, tags: Sequence[TagEstimate],
+        fused: bool = False,
     ) -> tuple[FloatArray, float, str] | str:
         """(R_map_cam, sigma_yaw, source) for the distance estimators, or the reason there
         is none.
@@ -325,8 +338,11 @@ class MarkerLocator:
         or whichever of them exists. `source` names what was used ("tag", "imu", "pdr",
         "track", "tag+imu", ...). Two headings more than `heading_gate_sigma` combined
         sigmas apart are a conflict (a wrong resection mode or a disturbed compass): no
-        heading ("heading_conflict")."""
+        heading ("heading_conflict"). `fused`: the tracker has already taken this frame's
+        tag heading, so `track` (its posterior) is used as it is ("tag+track")."""
         c = self.config
+        if fused and track is not None and up_cam is not None and ext is None:
+            return camera_rotation(up_cam, track[0]), track[1], "tag+track"
         tag = None
         if res is not None and res.pose is not None:
             tag = (res.pose.r_map_cam, self.tag_yaw_sigma(res.pose, tags))
@@ -354,6 +370,7 @@ class MarkerLocator:
         self, stamp_ns: int, method: str, tags: list[TagEstimate],
         ext: tuple[float, float, str] | None, track: tuple[float, float] | None,
         up_cam: FloatArray | None, res: Resolution | None, sigma_b: float,
+        fused: bool = False,
     ) -> tuple[MarkerFix | None, str]:
         c = self.config
         used = [t for t in tags if method in t.distances
@@ -378,7 +395,7 @@ class MarkerLocator:
             source = "tag"
             status = res.status
         else:
-            heading = self.heading(ext, track, up_cam, res, tags)
+            heading = self.heading(ext, track, up_cam, res, tags, fused)
             if isinstance(heading, str):
                 return None, heading
             r_mc, sigma_yaw, source = heading

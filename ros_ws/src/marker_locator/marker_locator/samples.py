@@ -38,7 +38,7 @@ from indoorloc_core.geometry import rotmat_from_quat
 from indoorloc_core.mapsrc import MarkerSpec
 from indoorloc_core.msgs import stamp_to_ns
 
-from .attitude import imu_sample
+from .attitude import imu_sample, vio_sample
 from .errors import ImageError, SamplesError
 from .estimators import FEATURE_NAMES, N_FEATURES
 from .frames import Frame, FrameAssembler
@@ -52,6 +52,7 @@ IMAGE_TOPIC = "/camera/image/compressed"
 RAW_IMAGE_TOPIC = "/camera/image"
 INFO_TOPIC = "/camera/camera_info"
 IMU_TOPIC = "/imu/data"
+VIO_TOPIC = "/vio/odom"
 TRUTH_TOPIC = "/ground_truth/pose"
 
 
@@ -115,19 +116,28 @@ class Truth:
 def replay(
     bag: str | os.PathLike[str], locator: MarkerLocator,
     on_frame: Callable[[Frame, FrameResult], None], methods: Sequence[str] | None = None,
-    notice: Callable[[str], None] | None = None,
+    notice: Callable[[str], None] | None = None, vio: bool = True,
 ) -> dict[str, int]:
-    """Drive `locator` over a recording's images, camera info and IMU in stamp order (as
-    the component does); call `on_frame` for every processed frame. Bad images are
-    skipped and counted by kind; returns those counts."""
+    """Drive `locator` over a recording's images, camera info, IMU and (with `vio`) VIO
+    odometry in stamp order (as the component does); call `on_frame` for every processed
+    frame. Bad images are skipped and counted by kind; returns those counts."""
     assembler = FrameAssembler()
     drops: dict[str, int] = {}
     wanted = {IMAGE_TOPIC, RAW_IMAGE_TOPIC, INFO_TOPIC, IMU_TOPIC}
+    if vio:
+        wanted.add(VIO_TOPIC)
     for m in bagio.iter_messages(bag, wanted):
         frames: list[Frame] = []
         try:
             if m.topic == IMU_TOPIC:
                 locator.on_imu(imu_sample(m.msg, stamp_to_ns(m.msg.header.stamp)))
+                continue
+            if m.topic == VIO_TOPIC:
+                v = vio_sample(m.msg, stamp_to_ns(m.msg.header.stamp))
+                if v is not None:
+                    locator.on_vio(v)
+                else:
+                    drops["bad_vio"] = drops.get("bad_vio", 0) + 1
                 continue
             stamp = stamp_to_ns(m.msg.header.stamp)
             if m.topic == INFO_TOPIC:
