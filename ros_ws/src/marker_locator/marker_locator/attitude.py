@@ -193,8 +193,7 @@ class TrackerConfig:
     scale_sigma: float = 0.01  # prior of the gyro's scale-factor error
     vio_yaw_noise_rad_per_sqrt_s: float = math.radians(0.5)  # VIO's yaw random walk
     vio_timeout_s: float = 0.2  # VIO older than this: the gyro carries the heading
-    tag_bias_sigma_rad: float = math.radians(1.0)  # a tag view's slowly varying heading error
-    tag_bias_tau_s: float = 10.0  # its correlation time (same tags)
+    tag_bias_tau_s: float = 10.0  # correlation time of the tags' shared heading error
     max_age_s: float = 60.0  # a track not updated for this long ends
     max_gap_s: float = 0.5  # a gyro gap longer than this ends the track
     gate: float = 4.0  # an innovation beyond gate x sigma restarts the track
@@ -228,17 +227,18 @@ class HeadingTracker:
     Nominal state: R = R_map_base (the last confident tag headings carried forward), the
     gyro bias b (rad/s, body axes), the gyro scale-factor error s and c, the heading error
     shared by successive views of the same tags (the resection's systematic part: corner
-    bias, the camera model; a first-order Gauss-Markov process, sigma `tag_bias_sigma`,
-    correlation time `tag_bias_tau_s`, independent for another set of tags). Error state
-    x = [dyaw, db_x, db_y, db_z, ds, dc] (dyaw about map +z), covariance P (6x6). Without c,
-    ten frames of one tag would count as ten independent headings: the filter would claim a
-    tenth of their error and learn a bias from the drift of that error as the view changes.
+    bias, the camera model; a first-order Gauss-Markov process of the sigma each measurement
+    gives for it, correlation time `tag_bias_tau_s`, independent for another set of tags).
+    Error state x = [dyaw, db_x, db_y, db_z, ds, dc] (dyaw about map +z), covariance P
+    (6x6). Without c, ten frames of one tag would count as ten independent headings: the
+    filter would claim a tenth of their error and learn a bias from the drift of that error
+    as the view changes.
 
     Gyro model: w_meas = (1 + s) w_true + b + n, n white (`gyro_noise`, rad/sqrt(s)).
     Predict with the gyro (a sample w over dt, `u` the up direction in base_link from the
     gravity filter):
         w_c = (w - b) / (1 + s)                 the corrected rate
-        R <- R Exp(w_c dt), then levelled       (gravity observes roll and pitch: R is
+        R <- R Exp(w_c dt), levelled when read  (gravity observes roll and pitch: R is
                                                  turned about a horizontal axis so that
                                                  R u = +z; its yaw is untouched)
         dyaw' = dyaw - dt u.db - dt (u.w_c) ds  (only the rate about the vertical moves
@@ -253,9 +253,10 @@ class HeadingTracker:
     map frame, so they commute with it); between VIO messages the gyro bridges, and P grows
     by the VIO yaw noise instead (F = I, Q[0, 0] = q_vio dt: the gyro bias does not move a
     VIO-carried heading).
-    Update with a tag heading z (optical-axis yaw, white variance r) of tags `key`: first c
-    is carried from the last update, c <- phi c, P_c. <- phi P_c., P_cc += sig_c^2 (1 -
-    phi^2), phi = exp(-dt / tau) (phi = 0 for other tags: c restarts from its prior); then
+    Update with a tag heading z (optical-axis yaw, white variance r, shared-error sigma
+    sig_c) of tags `key`: first c is carried from the last update, c <- phi c,
+    P_c. <- phi P_c., P_cc += sig_c^2 (1 - phi^2), phi = exp(-dt / tau) (phi = 0 for other
+    tags: c restarts from its prior); then
     h = the optical-axis yaw of R plus c, H = [1, 0, 0, 0, 0, 1] (a left rotation Rz(d)
     turns the optical axis's yaw by d),
         v = wrap(z - h),  S = H P H^T + r,  K = P H^T / S
@@ -274,8 +275,7 @@ class HeadingTracker:
         self.r_map_base: FloatArray | None = None
         self.bias = np.zeros(3)  # rad/s, body axes
         self.scale = 0.0
-        self.p = np.diag([0.0, *[c.bias_sigma_rad_per_s ** 2] * 3, c.scale_sigma ** 2,
-                          c.tag_bias_sigma_rad ** 2])
+        self.p = np.diag([0.0, *[c.bias_sigma_rad_per_s ** 2] * 3, c.scale_sigma ** 2, 0.0])
         self.tag_bias = 0.0
         self.key: tuple[int, ...] = ()  # the tags of the last update
         self.stamp_ns = 0  # the time R and P refer to (last propagation)
@@ -285,6 +285,7 @@ class HeadingTracker:
         self._vio: VioSample | None = None  # the VIO anchor: R was carried to its stamp
         self._g = np.eye(3)  # gyro rotation integrated since the VIO anchor
         self._timed = False  # stamp_ns set by a sample
+        self._up: FloatArray | None = None  # the latest up direction in base_link
 
     @property
     def sigma_rad(self) -> float:
@@ -298,27 +299,46 @@ class HeadingTracker:
             (stamp_ns - self._vio.stamp_ns) * 1e-9 <= self.config.vio_timeout_s
 
     def _rotate(self, w: tuple[float, float, float], dt: float, up: FloatArray | None) -> None:
-        """R <- R Exp(w_c dt) (levelled), G <- G Exp(w_c dt), P predicted (class doc)."""
+        """R <- R Exp(w_c dt), G <- G Exp(w_c dt), P predicted (class doc). Runs at the IMU
+        rate, so F P F^T is done as the rank update it is (F = I + e_0 f^T):
+        P' = P + e_0 a^T + a e_0^T + (f.a) e_0 e_0^T with a = P f; and R is levelled when
+        it is read (`_levelled`), not at every sample."""
         c = self.config
+        if up is not None:
+            self._up = up
         k = 1.0 / (1.0 + self.scale)
-        wc = ((w[0] - self.bias[0]) * k, (w[1] - self.bias[1]) * k, (w[2] - self.bias[2]) * k)
-        step = _exp_so3(wc[0] * dt, wc[1] * dt, wc[2] * dt)
-        self._g = self._g @ step
-        f = np.eye(6)
-        q = np.zeros(6)
-        q[1:4] = c.bias_rw_rad_per_s_sqrt_s ** 2 * dt
+        b = self.bias
+        wx, wy, wz = (w[0] - b[0]) * k, (w[1] - b[1]) * k, (w[2] - b[2]) * k
+        if dt <= 0.0:
+            return
+        step = _exp_so3(wx * dt, wy * dt, wz * dt)
+        if self._vio is not None:
+            self._g = self._g @ step
+        rw = c.bias_rw_rad_per_s_sqrt_s ** 2 * dt
+        p = self.p
         if self.r_map_base is not None:
             self.r_map_base = self.r_map_base @ step
-            if up is not None:
-                self.r_map_base = _level(self.r_map_base, up)
             if self._vio_live(self.stamp_ns):
-                q[0] = c.vio_yaw_noise_rad_per_sqrt_s ** 2 * dt  # VIO will carry it
+                p[0, 0] += c.vio_yaw_noise_rad_per_sqrt_s ** 2 * dt  # VIO will carry it
             else:
-                u = up if up is not None else self.r_map_base.T[:, 2]
-                f[0, 1:4] = -dt * u  # dyaw' = dyaw - dt u.db - dt (u.w_c) ds
-                f[0, 4] = -dt * float(u @ np.array(wc))
-                q[0] = c.gyro_noise_rad_per_sqrt_s ** 2 * dt
-        self.p = f @ self.p @ f.T + np.diag(q)  # P <- F P F^T + Q
+                u = self._up if self._up is not None else self.r_map_base.T[:, 2]
+                ux, uy, uz = float(u[0]), float(u[1]), float(u[2])
+                # f = [0, -dt u, -dt u.w_c, 0]: dyaw' = dyaw - dt u.db - dt (u.w_c) ds
+                f = np.array([0.0, -dt * ux, -dt * uy, -dt * uz,
+                              -dt * (ux * wx + uy * wy + uz * wz), 0.0])
+                a = p @ f
+                fa = float(f @ a)
+                p[0, :] += a
+                p[:, 0] += a
+                p[0, 0] += fa + c.gyro_noise_rad_per_sqrt_s ** 2 * dt
+        p[1, 1] += rw
+        p[2, 2] += rw
+        p[3, 3] += rw
+
+    def _levelled(self) -> None:
+        """Level R with the latest up direction (gravity observes roll and pitch)."""
+        if self.r_map_base is not None and self._up is not None:
+            self.r_map_base = _level(self.r_map_base, self._up)
 
     def on_gyro(self, stamp_ns: int, gyro: FloatArray | None,
                 up_base: FloatArray | None = None) -> None:
@@ -355,7 +375,7 @@ class HeadingTracker:
         prev = self._vio
         if prev is not None and s.stamp_ns <= prev.stamp_ns:
             return  # out of order
-        if self._timed and s.stamp_ns < self.stamp_ns:  # the gyro is already past it: re-anchor later
+        if self._timed and s.stamp_ns < self.stamp_ns:  # the gyro is past it: re-anchor later
             self._vio = None
             return
         if self._gyro is not None and s.stamp_ns > self.stamp_ns and \
@@ -381,12 +401,14 @@ class HeadingTracker:
         if abs(stamp_ns - self.stamp_ns) * 1e-9 > self.config.max_gap_s or \
                 (stamp_ns - self.updated_ns) * 1e-9 > self.config.max_age_s:
             return None
+        self._levelled()
+        assert self.r_map_base is not None
         axis = self.r_map_base @ r_base_cam[:, 2]
         if math.hypot(axis[0], axis[1]) < 0.2:
             return None
         return math.atan2(float(axis[1]), float(axis[0])), self.sigma_rad, self.r_map_base
 
-    def _carry_tag_bias(self, stamp_ns: int, key: tuple[int, ...]) -> None:
+    def _carry_tag_bias(self, stamp_ns: int, key: tuple[int, ...], var_c: float) -> None:
         """c <- phi c with its covariance (class doc); phi = 0 for another set of tags."""
         c = self.config
         dt = max((stamp_ns - self.updated_ns) * 1e-9, 0.0)
@@ -395,20 +417,23 @@ class HeadingTracker:
         self.tag_bias *= phi
         self.p[5, :] *= phi
         self.p[:, 5] *= phi
-        self.p[5, 5] += c.tag_bias_sigma_rad ** 2 * (1.0 - phi * phi)
+        self.p[5, 5] += var_c * (1.0 - phi * phi)
         self.key = key
 
     def update(self, stamp_ns: int, r_map_base: FloatArray, yaw_cam_rad: float,
-               sigma_rad: float, r_base_cam: FloatArray, key: tuple[int, ...] = ()) -> str:
+               sigma_rad: float, r_base_cam: FloatArray, key: tuple[int, ...] = (),
+               shared_sigma_rad: float = 0.0) -> str:
         """Fuse a tag heading (the camera's yaw `yaw_cam_rad` of rotation `r_map_base`,
-        white standard deviation `sigma_rad`, from the tags `key`); returns "start",
-        "restart", "update" or "rejected"."""
+        white standard deviation `sigma_rad` and `shared_sigma_rad` of the error shared with
+        other views of the tags `key`); returns "start", "restart", "update" or
+        "rejected"."""
         r = float(sigma_rad) ** 2
+        var_c = float(shared_sigma_rad) ** 2
         if not (math.isfinite(yaw_cam_rad) and math.isfinite(r) and r > 0.0
-                and np.all(np.isfinite(r_map_base))):
+                and math.isfinite(var_c) and np.all(np.isfinite(r_map_base))):
             return "rejected"
         p = self.prior(stamp_ns, r_base_cam)
-        self._carry_tag_bias(stamp_ns, tuple(key))
+        self._carry_tag_bias(stamp_ns, tuple(key), var_c)
         self.updated_ns = int(stamp_ns)
         if p is not None:
             v = _wrap(yaw_cam_rad - p[0] - self.tag_bias)  # v = z - h

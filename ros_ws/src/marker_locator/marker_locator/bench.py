@@ -19,9 +19,13 @@ Printed, per estimator (pinhole f W / w, the network, PnP resection):
 4. frames per second of the whole per-frame path at 640x480 on one core
    (cv2.setNumThreads(1)): JPEG decode, detection, estimation, fix; and its parts.
 
-With --walks, the node's default configuration is also scored on two held-out simulated
-walks (office seed 1, corridor_loop seed 1, one lap): position RMSE of the fixes per
-method and how often the error falls inside the published 1-sigma / 95 % ellipses."""
+With --walks (or --walks-only, without the photo sessions), the node's own configuration
+is also scored on simulated walks (`--scenarios`, default office and corridor_loop one lap,
+with the simulator's per-seed sensor draws), each with and without /vio/odom: RMSE, max and
+mean x/y NEES of the published fixes per walk, then mean and worst per group, the tuning
+seeds (`--tuning-seeds`, 0 1 2: the parameters and the covariance calibration were chosen
+on them) apart from the held-out ones (`--heldout-seeds`, 10-14); `--bag DIR` adds
+recordings made by other tools (a folder with input/ and markers.csv)."""
 
 from __future__ import annotations
 
@@ -42,7 +46,7 @@ from indoorloc_core.mapsrc import load_markers
 from indoorloc_core.msgs import stamp_to_ns
 
 from .attitude import imu_sample
-from .calibrate import collect, validation
+from .calibrate import collect
 from .component import PARAMS, build_locator
 from .estimators import DistanceNet
 from .fixes import METHODS
@@ -223,6 +227,12 @@ def run_bench(args: argparse.Namespace) -> int:
     work = Path(args.work)
     values = {p.name: p.default for p in PARAMS}
     net = DistanceNet.load(args.model or None)
+    if args.walks_only:
+        only = {"walks": bench_walks(work, values, net, args.scenarios, args.tuning_seeds,
+                                     args.heldout_seeds, args.bag)}
+        if args.json:
+            atomic_write_text(args.json, json.dumps(only, indent=1, default=float) + "\n")
+        return 0
     try:
         direct: DistanceNet | None = DistanceNet.load(
             Path(__file__).resolve().parent / "models" / "direct_mlp.json")
@@ -299,47 +309,93 @@ def run_bench(args: argparse.Namespace) -> int:
     print(f"goal: whole per-frame path >= {GOAL_FPS:.0f} frames/s: "
           f"{'MET' if whole >= GOAL_FPS else 'NOT MET'} ({whole:.0f} frames/s)")
 
-    if args.walks:
-        result["walks"] = bench_walks(work, values, net)
+    if args.walks or args.walks_only:
+        result["walks"] = bench_walks(work, values, net, args.scenarios, args.tuning_seeds,
+                                      args.heldout_seeds, args.bag)
     if args.json:
         atomic_write_text(args.json, json.dumps(result, indent=1, default=float) + "\n")
         print(f"\nbench markers: wrote {args.json}")
     return 0
 
 
-def bench_walks(work: Path, values: dict[str, Any], net: DistanceNet | None) -> dict[str, Any]:
-    """The node's default configuration on held-out walks, every estimator scored."""
+def _walk_row(bag: Path, values: dict[str, Any], net: DistanceNet | None, vio: bool,
+              method: str) -> dict[str, float]:
+    """The node's configuration on one recording: its published method's fixes against
+    the truth (horizontal RMSE, max, mean NEES of x/y: 2 is right, heading RMSE)."""
+    markers = load_markers(bag.parent / "markers.csv")
+
+    def make(_bag: str, mk: Any = markers) -> MarkerLocator:
+        return _locator(dict(values), mk, net)
+
+    rec = collect([bag], make, methods=[method], vio=vio)
+    rows = [(e, c) for mm, e, c, _, _ in rec.fixes if mm == method]
+    if not rows:
+        return {"fixes": 0.0}
+    err = np.array([float(np.hypot(*e)) for e, _ in rows])
+    nees = np.array([float(e @ np.linalg.solve(c, e)) for e, c in rows])
+    return {"fixes": float(len(rows)), "rmse_m": _rmse(err.tolist()), "max_m": float(err.max()),
+            "median_m": float(np.median(err)), "nees_xy": float(np.mean(nees)),
+            "in_95pct": float(np.mean(nees <= 5.991))}
+
+
+def bench_walks(work: Path, values: dict[str, Any], net: DistanceNet | None,
+                scenarios: Sequence[str] = ("office", "corridor_loop"),
+                tuning: Sequence[int] = (0, 1, 2), heldout: Sequence[int] = (10, 11, 12, 13, 14),
+                bags: Sequence[str] = ()) -> dict[str, Any]:
+    """The node's own configuration (`values`) on simulated walks (per-seed sensor draws;
+    corridor_loop one lap) and on given recordings, with and without /vio/odom: the
+    published method's fixes per recording, then mean and worst per group, the tuning seeds
+    (those the parameters and the covariance calibration were chosen on) apart from the
+    held-out ones."""
     from indoorloc_core.sim import scenario
 
-    bags = []
-    for name, loops in (("office", None), ("corridor_loop", 1)):
-        d = work / f"{name}_1"
-        if not (d / "input").exists():
-            print(f"bench markers: simulating {name} seed 1", flush=True)
-            scenario.run(name, 1, d, overwrite=True, loops=loops)
-        bags.append(d / "input")
+    method = values["method"]
+    groups: list[tuple[str, list[Path]]] = []
+    for group, seeds in (("tuning", tuning), ("held-out", heldout)):
+        paths = []
+        for name in scenarios:
+            for seed in seeds:
+                d = work / f"walk_{name}_{seed}"
+                if not (d / "input").exists():
+                    print(f"bench markers: simulating {name} seed {seed}", flush=True)
+                    scenario.run(name, seed, d, overwrite=True,
+                                 loops=1 if name == "corridor_loop" else None,
+                                 sensor_draws=True)
+                paths.append(d / "input")
+        if paths:
+            groups.append((group, paths))
+    if bags:
+        groups.append(("recordings", [Path(b) / "input" for b in bags]))
     out: dict[str, Any] = {}
-    print("\n5. held-out walks (office seed 1, corridor_loop seed 1, one lap), default "
-          "parameters: fixes per method")
-    print(f"{'walk':16s} {'estimator':22s} {'fixes':>6s} {'rmse_m':>7s} {'med_m':>7s} "
-          f"{'p95_m':>7s} {'in 1 sigma':>10s} {'in 95%':>7s}")
-    for bag in bags:
-        markers = load_markers(bag.parent / "markers.csv")
-
-        def make(_bag: str, mk: Any = markers) -> MarkerLocator:
-            return _locator(dict(values), mk, net)
-
-        rec = collect([bag], make)
-        val = validation(rec)
-        for m in METHODS:
-            errs = [float(np.hypot(*e)) for mm, e, _, _, _ in rec.fixes if mm == m]
-            if not errs:
-                continue
-            v = val[m]
-            print(f"{bag.parent.name:16s} {LABELS[m]:22s} {len(errs):6d} {_rmse(errs):7.3f} "
-                  f"{float(np.median(errs)):7.3f} {float(np.percentile(errs, 95)):7.3f} "
-                  f"{100 * v['in_1sigma']:9.0f}% {100 * v['in_95pct']:6.0f}%")
-            out[f"{bag.parent.name}/{m}"] = {**v, "median_m": float(np.median(errs)),
-                                             "p95_m": float(np.percentile(errs, 95))}
+    print(f"\n5. walks: the node's configuration, /marker_locator/fix ({method}) against the "
+          "truth; NEES = mean x/y NEES (2 is right)")
+    print(f"{'group':10s} {'recording':22s} {'vio':>5s} {'fixes':>6s} {'rmse_m':>7s} "
+          f"{'max_m':>7s} {'med_m':>7s} {'NEES':>6s} {'in 95%':>7s}")
+    for group, paths in groups:
+        for vio in (True, False):
+            got = []
+            for bag in paths:
+                r = _walk_row(bag, values, net, vio, method)
+                name = bag.parent.name.removeprefix("walk_")
+                out[f"{group}/{name}/{'vio' if vio else 'novio'}"] = r
+                if not r["fixes"]:
+                    print(f"{group:10s} {name:22s} {'yes' if vio else 'no':>5s} {0:6d}")
+                    continue
+                got.append(r)
+                print(f"{group:10s} {name:22s} {'yes' if vio else 'no':>5s} {int(r['fixes']):6d} "
+                      f"{r['rmse_m']:7.3f} {r['max_m']:7.3f} {r['median_m']:7.3f} "
+                      f"{r['nees_xy']:6.2f} {100 * r['in_95pct']:6.0f}%", flush=True)
+            if len(got) > 1:
+                rm = [g["rmse_m"] for g in got]
+                ne = [g["nees_xy"] for g in got]
+                summ = {"rmse_mean_m": float(np.mean(rm)), "rmse_worst_m": float(max(rm)),
+                        "max_worst_m": float(max(g["max_m"] for g in got)),
+                        "nees_mean": float(np.mean(ne)), "nees_min": float(min(ne)),
+                        "nees_max": float(max(ne))}
+                out[f"{group}/summary/{'vio' if vio else 'novio'}"] = summ
+                print(f"{group:10s} {'mean / worst':22s} {'yes' if vio else 'no':>5s} "
+                      f"{'':6s} {summ['rmse_mean_m']:7.3f} {summ['max_worst_m']:7.3f} "
+                      f"{'worst':>7s} {summ['rmse_worst_m']:.3f} m RMSE; NEES "
+                      f"{summ['nees_min']:.2f}-{summ['nees_max']:.2f} "
+                      f"(mean {summ['nees_mean']:.2f})", flush=True)
     return out
-

@@ -22,7 +22,10 @@ Fitted, in this order (`CovarianceModel` documents the model):
    `frontal_angle_deg` of head-on are left out of it and give frontal_yaw_sigma_deg
    instead: the RMS of their heading errors (those under 30 deg);
 4. pose_scale: likewise from the PnP fixes' horizontal errors, mean(NEES) = 2 (2 dof) over
-   the fixes with NEES < 50.
+   the fixes with NEES < 50;
+5. tag_yaw_corr: the correlation of the normalised heading errors of successive views of
+   the same tags (`fit_tag_yaw_corr`): the share of a tag heading's variance the heading
+   tracker treats as shared between views (its state c) rather than white.
 
 `validation` then reports, per method, the fraction of horizontal errors inside the
 fix's 1-sigma and 2-sigma (95 %) ellipses (ideal: 39 % and 95 %)."""
@@ -61,6 +64,8 @@ class Records:
     fit_var_px2: list[float] = field(default_factory=list)  # cost_px sigma^2 / (2N - 4)
     yaw_z: list[float] = field(default_factory=list)  # resection heading error / sigma
     yaw_err: list[tuple[float, float]] = field(default_factory=list)  # (theta, error) rad
+    # per resected heading: (recording, stamp, tag ids, error / the model's sigma)
+    yaw_seq: list[tuple[int, int, tuple[int, ...], float]] = field(default_factory=list)
     # per fix: method, horizontal error (2), horizontal covariance (2x2), distance, angle
     fixes: list[tuple[str, FloatArray, FloatArray, float, float]] = field(default_factory=list)
     refused: dict[str, int] = field(default_factory=dict)
@@ -72,13 +77,13 @@ def collect(bags: Sequence[str | os.PathLike[str]], make_locator: Callable[[str]
     """Replay each recording with a fresh locator (`make_locator(bag)`, its marker table
     set) and compare with the truth; `vio=False` leaves `/vio/odom` out."""
     rec = Records()
-    for bag in bags:
-        _collect_one(bag, make_locator(str(bag)), rec, methods, vio)
+    for i, bag in enumerate(bags):
+        _collect_one(bag, make_locator(str(bag)), rec, methods, vio, i)
     return rec
 
 
 def _collect_one(bag: str | os.PathLike[str], loc: MarkerLocator, rec: Records,
-                 methods: Sequence[str], vio: bool = True) -> None:
+                 methods: Sequence[str], vio: bool = True, index: int = 0) -> None:
     truth = Truth.from_bag(bag)
     mnt = loc.config.mounting
     sig_px = loc.config.resolve.sigma_px
@@ -121,6 +126,8 @@ def _collect_one(bag: str | os.PathLike[str], loc: MarkerLocator, rec: Records,
             th = math.acos(max(-1.0, min(1.0, float(v0 @ t0.spec.normal)
                                          / float(np.linalg.norm(v0)))))
             rec.yaw_err.append((th, dy))
+            rec.yaw_seq.append((index, fr.stamp_ns, tuple(sorted(t.spec.id for t in res.tags)),
+                                dy / loc.tag_yaw_sigma(r.pose, res.tags)))
             if th >= math.radians(loc.cov_model.frontal_angle_deg):
                 rec.yaw_z.append(dy / s)
         for m, f in res.fixes.items():
@@ -202,14 +209,36 @@ def calibrate(bags: Sequence[str | os.PathLike[str]],
                    and abs(e) < math.radians(30.0)])
     if len(fe) >= 10:
         frontal = math.degrees(float(np.sqrt(np.mean(fe * fe))))
+    corr = fit_tag_yaw_corr(rec)
     model = replace(model, radial=radial, yaw_scale=yaw_scale, pose_scale=pose_scale,
-                    frontal_yaw_sigma_deg=frontal)
+                    frontal_yaw_sigma_deg=frontal,
+                    tag_yaw_corr=model.tag_yaw_corr if corr is None else corr)
     say("pass 3: validation")
     rec = collect(bags, lambda b: make_locator(b, model))
     report = {"frames": rec.frames, "tags": len(rec.corner_err_px) // 8,
               "corner_sigma_px": round(corner, 4), "corner_fit_sigma_px": round(fit, 4),
               "validation": validation(rec)}
     return replace(model, info={"bags": [str(b) for b in bags], **report}), report
+
+
+def fit_tag_yaw_corr(rec: Records, max_dt_s: float = 1.0) -> float | None:
+    """The correlation of the normalised heading errors z of successive resected views of
+    the same tags (at most `max_dt_s` apart), sum z_i z_i+1 / sum z_i^2 over those pairs
+    (z^2 < 36), in [0, 0.95]; None with fewer than 20 pairs."""
+    num = den = 0.0
+    n = 0
+    seq = sorted(rec.yaw_seq)
+    for a, b in zip(seq, seq[1:], strict=False):
+        if a[0] != b[0] or a[2] != b[2] or (b[1] - a[1]) * 1e-9 > max_dt_s:
+            continue
+        if a[3] ** 2 >= TRIM_Z2_1 or b[3] ** 2 >= TRIM_Z2_1:
+            continue
+        num += a[3] * b[3]
+        den += 0.5 * (a[3] ** 2 + b[3] ** 2)
+        n += 1
+    if n < 20 or den <= 0.0:
+        return None
+    return min(max(num / den, 0.0), 0.95)
 
 
 def validation(rec: Records) -> dict[str, dict[str, float]]:

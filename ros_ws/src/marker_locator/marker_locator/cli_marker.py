@@ -227,6 +227,18 @@ def add_bench_markers(sub: Any, name: str = "markers") -> None:
     p.add_argument("--work", default="results/bench_markers", help="folder for the frames")
     p.add_argument("--model", help="distance network (default: the packaged one)")
     p.add_argument("--walks", action="store_true",
-                   help="also score the node's fixes on held-out simulated walks")
+                   help="also score the node's fixes on simulated walks, with and without "
+                   "/vio/odom: tuning and held-out seeds reported apart")
+    p.add_argument("--walks-only", action="store_true",
+                   help="only the walks (and --bag recordings), not the photo sessions")
+    p.add_argument("--scenarios", nargs="+", default=["office", "corridor_loop"],
+                   help="walk scenarios (default office corridor_loop, one lap)")
+    p.add_argument("--tuning-seeds", type=int, nargs="*", default=[0, 1, 2],
+                   help="walk seeds the parameters were chosen on (default 0 1 2)")
+    p.add_argument("--heldout-seeds", type=int, nargs="*", default=[10, 11, 12, 13, 14],
+                   help="walk seeds never used to choose anything (default 10-14)")
+    p.add_argument("--bag", action="append", default=[],
+                   help="also score a recording folder holding input/ and markers.csv (e.g. "
+                   "../shared/samples/corridor_short); repeatable")
     p.add_argument("--json", help="write the figures to this JSON file too")
 

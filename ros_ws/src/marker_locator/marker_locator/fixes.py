@@ -56,7 +56,10 @@ class CovarianceModel:
     heading taken from the tags (`tag_yaw_sigma`: with a floor near head-on).
     bearing_sigma_px is the image
     noise of a tag's centre, floor_m a floor on every position standard deviation.
-    corner_sigma_px (random + systematic corner error) whitens the resection's residuals
+    tag_yaw_corr is the share of a tag heading's error variance that successive views of
+    the same tags share (the correlation of their normalised errors; the heading tracker
+    models it as a slowly varying state). corner_sigma_px (random + systematic corner
+    error) whitens the resection's residuals
     for its covariance, corner_fit_sigma_px (the random part the residuals show) for its
     ambiguity decisions (`resection.ResolveConfig`)."""
 
@@ -73,6 +76,7 @@ class CovarianceModel:
     frontal_angle_deg: float = 15.0
     frontal_yaw_sigma_deg: float = 5.0
     info: dict[str, Any] = field(default_factory=dict)
+    tag_yaw_corr: float = 0.5
 
     def tag_yaw_sigma(self, sigma_lm_rad: float, theta_rad: float) -> float:
         """Sigma of the heading taken from the tags: the resection's own, scaled, and no
@@ -103,6 +107,7 @@ class CovarianceModel:
             "corner_fit_sigma_px": self.corner_fit_sigma_px,
             "frontal_angle_deg": self.frontal_angle_deg,
             "frontal_yaw_sigma_deg": self.frontal_yaw_sigma_deg,
+            "tag_yaw_corr": self.tag_yaw_corr,
             "info": self.info,
         }
 
@@ -136,10 +141,13 @@ class CovarianceModel:
             if not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
                 raise ModelError(f"{where}: field '{key}' must be a number > 0")
             vals[key] = float(v)
+        corr = data.get("tag_yaw_corr", cls.tag_yaw_corr)  # optional: older files lack it
+        if not isinstance(corr, (int, float)) or not (0.0 <= corr < 1.0):
+            raise ModelError(f"{where}: field 'tag_yaw_corr' must be a number in [0, 1)")
         return cls(radial, vals["pose_scale"], vals["yaw_scale"], vals["bearing_sigma_px"],
                    vals["floor_m"], vals["corner_sigma_px"], vals["corner_fit_sigma_px"],
                    vals["frontal_angle_deg"], vals["frontal_yaw_sigma_deg"],
-                   dict(data.get("info") or {}))
+                   dict(data.get("info") or {}), float(corr))
 
     @classmethod
     def load(cls, path: str | os.PathLike[str] | None = None) -> CovarianceModel:

@@ -318,8 +318,10 @@ class MarkerLocator:
         if not sigma <= c.track_max_sigma_rad or self.gravity.stamp_ns is None:
             return False
         key = tuple(sorted(t.spec.id for t in tags))
+        rho = self.cov_model.tag_yaw_corr  # the share of the variance views of a tag share
         kind = self.tracker.update(stamp_ns, pose.r_map_cam @ c.mounting.r_base_cam.T,
-                                   pose.yaw_rad, sigma, c.mounting.r_base_cam, key)
+                                   pose.yaw_rad, sigma * math.sqrt(1.0 - rho),
+                                   c.mounting.r_base_cam, key, sigma * math.sqrt(rho))
         return kind == "update"
 
     def heading(

@@ -153,10 +153,10 @@ def test_heading_tracker_carries_and_fuses() -> None:
     p = tr.prior(NS, r_bc)
     assert p is not None
     assert p[0] == pytest.approx(0.7, abs=1e-3)
-    # sigma^2 = r + sig_c^2 (the start) + q_g t: no fixed drift rate, the noise model's
-    var = math.radians(1.0) ** 2 + cfg.tag_bias_sigma_rad ** 2 + math.radians(0.1) ** 2 * 1.0
+    # sigma^2 = r (the start) + q_g t: no fixed drift rate, the noise model's
+    var = math.radians(1.0) ** 2 + math.radians(0.1) ** 2 * 1.0
     assert p[1] == pytest.approx(math.sqrt(var), rel=1e-5)  # (+ the bias random walk)
-    # a later view of other tags: the update fuses (S = P00 + P55 + r); a far-off one
+    # a later view of other tags: the update fuses (S = P00 + 2 P05 + P55 + r); a far-off one
     # restarts the track
     r1 = rotmat_from_rpy(0.0, 0.0, 0.7 + math.radians(1.0))
     assert tr.update(NS, r1, 0.7 + math.radians(1.0), math.radians(1.5), r_bc, (7,)) == "update"
@@ -177,13 +177,13 @@ def test_heading_tracker_update_matches_a_hand_computed_kalman_step() -> None:
 
     cfg = TrackerConfig(gyro_noise_rad_per_sqrt_s=0.01, bias_sigma_rad_per_s=0.02,
                         bias_rw_rad_per_s_sqrt_s=0.001, scale_sigma=0.01,
-                        tag_bias_sigma_rad=0.015, tag_bias_tau_s=5.0)
+                        tag_bias_tau_s=5.0)
     tr = HeadingTracker(cfg)
     r_bc = R_BASE_CAMERA_DEFAULT
     r0 = rotmat_from_rpy(0.0, 0.0, 0.3)
     up = np.array([0.0, 0.0, 1.0])
     tr.on_gyro(0, np.zeros(3), up)
-    assert tr.update(0, r0, 0.3, 0.02, r_bc, (1,)) == "start"
+    assert tr.update(0, r0, 0.3, 0.02, r_bc, (1,), 0.015) == "start"
     kf = KalmanFilter(dim_x=6, dim_z=1)
     kf.x = np.zeros((6, 1))
     kf.P = tr.p.copy()  # after the start: [r + sc^2, -sc^2; -sc^2, sc^2] on (yaw, c)
@@ -207,7 +207,7 @@ def test_heading_tracker_update_matches_a_hand_computed_kalman_step() -> None:
     prior = tr.prior(int(dt * NS), r_bc)
     assert prior is not None
     z = prior[0] + 0.01
-    assert tr.update(int(dt * NS), r0, z, 0.02, r_bc, (1,)) == "update"
+    assert tr.update(int(dt * NS), r0, z, 0.02, r_bc, (1,), 0.015) == "update"
     kf.H = np.array([[1.0, 0.0, 0.0, 0.0, 0.0, 1.0]])
     kf.R = np.array([[0.02 ** 2]])
     kf.update(np.array([[0.01]]))  # joseph form is filterpy's default update
@@ -245,7 +245,8 @@ def _biased_walk(tr: HeadingTracker, seed: int, bias_rps: float, vio: bool = Fal
         if t <= 12.0 and i % 20 == 0:
             key = (i // 300,)  # another tag every 3 s
             z = yaw_at(t) + c_tag[key[0]] + math.radians(0.5) * rng.standard_normal()
-            tr.update(i * NS // 100, rotmat_from_rpy(0, 0, z), z, math.radians(0.5), r_bc, key)
+            tr.update(i * NS // 100, rotmat_from_rpy(0, 0, z), z, math.radians(0.5), r_bc, key,
+                      math.radians(0.5))
         if i % 100 == 0 and t > 12.0:
             p = tr.prior(i * NS // 100, r_bc)
             assert p is not None

@@ -333,3 +333,19 @@ def test_the_yaml_documents_every_parameter_with_its_default() -> None:
 
     path = Path(__file__).resolve().parents[1] / "config" / "marker_locator.yaml"
     assert yaml_problems(path, "marker_locator", MarkerLocatorComponent.params) == []
+
+
+def test_vio_input_reaches_the_tracker_and_bad_vio_is_counted() -> None:
+    comp = MarkerLocatorComponent({})
+    assert "/vio/odom" in comp.inputs
+    ok = msgs.odometry(NS, "odom", "base_link", (0.0, 0.0, 0.0), quat_from_yaw(0.3), np.eye(6))
+    bad = msgs.odometry(2 * NS, "odom", "base_link", (0.0, 0.0, 0.0),
+                        (math.nan, 0.0, 0.0, 1.0), np.eye(6))
+    assert comp.handle("/vio/odom", NS, ok) == []
+    assert comp.handle("/vio/odom", 2 * NS, bad) == []
+    assert comp.counters.dropped.get("bad_vio") == 1
+    # applied in stamp order once the lag window has passed (an IMU sample 1 s later)
+    comp.handle("/imu/data", 3 * NS, msgs.imu(3 * NS, "base_link", (0.0, 0.0, GRAVITY_MPS2),
+                                              (0.0, 0.0, 0.0), np.eye(3), np.eye(3)))
+    vio = comp.locator.tracker._vio
+    assert vio is not None and vio.stamp_ns == NS

@@ -154,3 +154,51 @@ def test_bad_config_is_refused() -> None:
         LocatorConfig(method="sonar")
     with pytest.raises(MarkerLocatorError, match="heading_source"):
         replace(LocatorConfig(), heading_source="stars")
+
+
+def test_fix_covariance_cross_terms_give_chi2_nees() -> None:
+    """Seeded synthetic sightings drawn from the error model (distance, bearing, tilt and a
+    heading error shared by the frame's tags): the combined fix's (x, y, yaw) covariance
+    gives a NEES of mean 3 (chi-square, 3 dof), and its position-yaw cross terms are right
+    in sign and size: the position error left once the true heading error is known,
+    e_p - C_py e_yaw / s_yaw^2, has the Schur complement C_p - C_py C_py^T / s_yaw^2 as
+    its covariance (mean NEES 2). Flipped cross terms fail that by far."""
+    from marker_locator.fixes import combine, sighting
+
+    rng = np.random.default_rng(11)
+    centers = [np.array([5.0, 0.0, 1.5]), np.array([5.0, 1.5, 1.5])]
+    normal = np.array([-1.0, 0.0, 0.0])
+    p_true = np.array([0.5, 0.4, 1.4])
+    s_r, s_b, s_t, s_yaw = 0.05, 0.002, 0.01, math.radians(2.0)
+    nees3, cond, cond_flipped = [], [], []
+    for _ in range(3000):
+        dyaw = s_yaw * rng.standard_normal()
+        r_err = np.array([[math.cos(dyaw), -math.sin(dyaw), 0.0],
+                          [math.sin(dyaw), math.cos(dyaw), 0.0], [0.0, 0.0, 1.0]])
+        sights = []
+        for c in centers:
+            v = c - p_true
+            d_true = float(np.linalg.norm(v))
+            ray = v / d_true + s_b * rng.standard_normal(3)  # camera -> tag, bearing noise
+            ray[2] += s_t * rng.standard_normal()
+            ray /= np.linalg.norm(ray)
+            # seen in a camera whose estimated rotation (I) is off by -dyaw in heading
+            ray_cam = r_err.T @ ray
+            d = d_true + s_r * rng.standard_normal()
+            sights.append(sighting(0, c, normal, d, ray_cam, np.eye(3),
+                                   lambda _d, _t: s_r, s_b, s_t))
+        p, cov_p, cov_py = combine(sights, s_yaw)
+        e_yaw = -dyaw  # the estimate's heading minus the truth's
+        e = np.array([*(p - p_true)[0:2], e_yaw])
+        c3 = np.zeros((3, 3))
+        c3[0:2, 0:2] = cov_p[0:2, 0:2]
+        c3[0:2, 2] = c3[2, 0:2] = cov_py[0:2]
+        c3[2, 2] = s_yaw ** 2
+        nees3.append(float(e @ np.linalg.solve(c3, e)))
+        schur = cov_p[0:2, 0:2] - np.outer(cov_py[0:2], cov_py[0:2]) / s_yaw ** 2
+        for sign, out in ((1.0, cond), (-1.0, cond_flipped)):
+            r = e[0:2] - sign * cov_py[0:2] * e_yaw / s_yaw ** 2
+            out.append(float(r @ np.linalg.solve(schur, r)))
+    assert np.mean(nees3) == pytest.approx(3.0, rel=0.1)
+    assert np.mean(cond) == pytest.approx(2.0, rel=0.1)
+    assert np.mean(cond_flipped) > 20.0
