@@ -225,6 +225,23 @@ pdr_fusion:
     # Correlation time of that error (s; first-order Gauss-Markov). Default: 30.0. Range:
     # 0.1 .. 1000000.0. [ADVANCED]
     plane_bias_time_s: 30.0
+    # Steady-state sigma of the marker locator's slowly varying position error, a state of
+    # the filter like the plane matcher's (its fixes share one heading tracker's and one
+    # tag's error for tens of seconds) (m; 0: none). Default: 0.1. Range: 0.0 .. 100.0.
+    # [ADVANCED]
+    marker_bias_sigma_m: 0.1
+    # Steady-state sigma of the marker locator's slowly varying heading error, a state of
+    # the filter: it enters the fix's yaw and, through the fix's own position-yaw
+    # covariance (the lever arm), its position (deg; 0: none). Default: 10.0. Range: 0.0 ..
+    # 180.0. [ADVANCED]
+    marker_yaw_bias_sigma_deg: 10.0
+    # Correlation time of the marker locator's errors (s; first-order Gauss-Markov).
+    # Default: 30.0. Range: 0.1 .. 1000000.0. [ADVANCED]
+    marker_bias_time_s: 30.0
+    # Huber weighting of accepted fixes: a fix whose normalised innovation exceeds this
+    # chi-square probability counts with its covariance inflated until it meets it (1:
+    # off). Default: 0.95. Range: 0.5 .. 1.0. [ADVANCED]
+    fix_robust_prob: 0.95
     # Steady-state sigma of VIO's slowly varying position error per metre walked (scale
     # error, slow drift), a state of the filter: learnt while fixes come, it keeps
     # correcting VIO's displacement between them (a 2D vector, m/m; 0: none). Default:
@@ -233,12 +250,16 @@ pdr_fusion:
     # Correlation time of that error (s; first-order Gauss-Markov). Default: 25.0. Range:
     # 0.1 .. 1000000.0. [ADVANCED]
     vio_drift_time_s: 25.0
-    # This many consecutive, mutually consistent rejected fixes of one source restart the
-    # position from them (0: never). Default: 5. Range: 0 .. 1000. [ADVANCED]
+    # This many consecutive, mutually consistent rejected fixes of one source, confirmed by
+    # another source or by init_baseline_m of VIO-carried motion, restart the position from
+    # them (0: never). Default: 5. Range: 0 .. 1000. [ADVANCED]
     reacquire_after_rejections: 5
     # No restart from a source while another source had a fix accepted this recently (s).
     # Default: 10.0. Range: 0.0 .. 3600.0. [ADVANCED]
     reacquire_quiet_s: 10.0
+    # Slack of the agreement between a re-acquiring source and the independent source that
+    # confirms it (m). Default: 0.3. Range: 0.0 .. 100.0. [ADVANCED]
+    reacquire_confirm_m: 0.3
     # Gate of /plane_matcher/fix: accept if the Mahalanobis distance is within this chi-square
     # probability. Default: 0.999. Range: 0.5 .. 0.999999999999.
     gate_prob_plane_matcher: 0.999

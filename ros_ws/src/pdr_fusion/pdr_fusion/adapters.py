@@ -105,7 +105,8 @@ def fix_from_msg(t_ns: int, msg: Any, expected_frame: str = "map") -> tuple[Fix 
     """A geometry_msgs/PoseWithCovarianceStamped fix as a `Fix`, or (None, reason): not
     finite, in another frame, or a position covariance that is not a real estimate (not
     positive definite). Yaw counts only with a finite positive variance (cov[35]) below
-    pi^2; z only with a finite positive cov[14]."""
+    pi^2, with its cross terms to x and y (cov[5], cov[11]); z only with a finite positive
+    cov[14]."""
     frame = str(msg.header.frame_id)
     if frame and frame.lstrip("/") != expected_frame:
         return None, f"frame_id {frame!r}, expected {expected_frame!r}"
@@ -134,7 +135,9 @@ def fix_from_msg(t_ns: int, msg: Any, expected_frame: str = "map") -> tuple[Fix 
     z_var = float(c[2, 2])
     if not (math.isfinite(z_var) and z_var > 0.0):
         z_var = math.inf
-    return Fix(t_ns, p[0], p[1], p[2], yaw, cxy.copy(), yaw_var, z_var), ""
+    cross = 0.5 * (c[0:2, 5] + c[5, 0:2])  # cov(x, yaw), cov(y, yaw)
+    c_xy_yaw = cross.copy() if math.isfinite(yaw_var) and np.all(np.isfinite(cross)) else None
+    return Fix(t_ns, p[0], p[1], p[2], yaw, cxy.copy(), yaw_var, z_var, c_xy_yaw), ""
 
 
 # ------------------------------------------------------------------------ builders

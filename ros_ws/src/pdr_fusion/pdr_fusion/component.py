@@ -186,6 +186,21 @@ PARAMS: tuple[ParamSpec, ...] = (
        "metres) (m; 0: none)", 0.0, 100.0),
     _p("plane_bias_time_s", 30.0, "correlation time of that error (s; first-order "
        "Gauss-Markov)", 0.1, 1e6),
+    _p("marker_bias_sigma_m", 0.1, "steady-state sigma of the marker locator's slowly "
+       "varying position error, a state of the filter like the plane matcher's (its fixes "
+       "share one heading tracker's and one tag's error for tens of seconds) (m; 0: none)",
+       0.0, 100.0),
+    _p("marker_yaw_bias_sigma_deg", 10.0, "steady-state sigma of the marker locator's slowly "
+       "varying heading error, a state of the filter: it enters the fix's yaw and, through "
+       "the fix's own position-yaw covariance (the lever arm), its position (deg; 0: none)",
+       0.0, 180.0),
+    _p("marker_bias_time_s", 30.0, "correlation time of the marker locator's errors (s; "
+       "first-order Gauss-Markov)", 0.1, 1e6),
+    _p("fix_robust_prob", 0.95, "Huber weighting of accepted fixes: a fix whose normalised "
+       "innovation exceeds this chi-square probability counts with its covariance inflated "
+       "until it meets it (1: off)", 0.5, 1.0),
+    _p("reacquire_confirm_m", 0.3, "slack of the agreement between a re-acquiring source "
+       "and the independent source that confirms it (m)", 0.0, 100.0),
     _p("vio_drift_sigma", 0.02, "steady-state sigma of VIO's slowly varying position "
        "error per metre walked (scale error, slow drift), a state of the filter: learnt while "
        "fixes come, it keeps correcting VIO's displacement between them (a 2D vector, m/m; "
@@ -193,7 +208,8 @@ PARAMS: tuple[ParamSpec, ...] = (
     _p("vio_drift_time_s", 25.0, "correlation time of that error (s; first-order "
        "Gauss-Markov)", 0.1, 1e6),
     _p("reacquire_after_rejections", 5, "this many consecutive, mutually consistent "
-       "rejected fixes of one source restart the position from them (0: never)", 0, 1000),
+       "rejected fixes of one source, confirmed by another source or by init_baseline_m of "
+       "VIO-carried motion, restart the position from them (0: never)", 0, 1000),
     _p("reacquire_quiet_s", 10.0, "no restart from a source while another source had a "
        "fix accepted this recently (s)", 0.0, 3600.0),
     _p("gate_prob_plane_matcher", 0.999, "gate of /plane_matcher/fix: accept if the "
@@ -306,6 +322,11 @@ def build_configs(cfg: Mapping[str, Any]) -> tuple[PdrConfig, FusionConfig]:
         fix_max_cov_scale=cfg["fix_max_cov_scale"],
         plane_bias_sigma_m=cfg["plane_bias_sigma_m"],
         plane_bias_time_s=cfg["plane_bias_time_s"],
+        marker_bias_sigma_m=cfg["marker_bias_sigma_m"],
+        marker_yaw_bias_sigma_rad=rad(cfg["marker_yaw_bias_sigma_deg"]),
+        marker_bias_time_s=cfg["marker_bias_time_s"],
+        fix_robust_prob=cfg["fix_robust_prob"],
+        reacquire_confirm_m=cfg["reacquire_confirm_m"],
         vio_drift_sigma=cfg["vio_drift_sigma"],
         vio_drift_time_s=cfg["vio_drift_time_s"],
         gate_prob_plane_matcher=cfg["gate_prob_plane_matcher"],

@@ -80,11 +80,17 @@ from indoorloc_core.geometry import wrap_angle
 
 FloatArray = NDArray[np.float64]
 
-PX, PY, TH, DL, BL, MU, BX, BY, VX, VY = range(10)
-DIM = 10
+PX, PY, TH, DL, BL, MU, BX, BY, VX, VY, MX, MY, MT = range(13)
+DIM = 13
 #: the source whose fixes carry the slowly varying offset b
 BIASED_SOURCE = "plane_matcher"
 SOURCES = ("plane_matcher", "marker_locator", "relocalization")
+#: per source, its bias states: (x, y) position offset, yaw offset (None: none)
+SOURCE_BIAS: dict[str, tuple[tuple[int, int] | None, int | None]] = {
+    "plane_matcher": ((BX, BY), None),
+    "marker_locator": ((MX, MY), MT),
+    "relocalization": (None, None),
+}
 
 
 @dataclass(frozen=True)
@@ -127,6 +133,11 @@ class FusionConfig:
     fix_max_cov_scale: float = 100.0
     plane_bias_sigma_m: float = 0.2
     plane_bias_time_s: float = 30.0
+    marker_bias_sigma_m: float = 0.1
+    marker_yaw_bias_sigma_rad: float = math.radians(10.0)
+    marker_bias_time_s: float = 30.0
+    fix_robust_prob: float = 0.95
+    reacquire_confirm_m: float = 0.3
     vio_drift_sigma: float = 0.02
     vio_drift_time_s: float = 25.0
     gate_prob_plane_matcher: float = 0.999
@@ -159,6 +170,7 @@ class Fix:
     cov_xy: FloatArray  # 2x2
     yaw_var: float  # rad^2, math.inf when the fix gives no yaw
     z_var: float
+    cov_xy_yaw: FloatArray | None = None  # (2,) cov(x, yaw), cov(y, yaw); None: 0
 
 
 @dataclass(frozen=True)
@@ -221,8 +233,7 @@ class FusionFilter:
         self.ekf = _Ekf(dim_x=DIM, dim_z=2)
         self.ekf.x = np.zeros(DIM)
         self.ekf.P = np.eye(DIM)
-        self.ekf.P[BX, BX] = self.ekf.P[BY, BY] = self.config.plane_bias_sigma_m**2
-        self.ekf.P[VX, VX] = self.ekf.P[VY, VY] = self.config.vio_drift_sigma**2
+        self._init_bias(self.ekf.P)
         self.initialized = False
         self.theta_valid = False
         self.delta_valid = False
@@ -241,12 +252,15 @@ class FusionFilter:
             "steps_predicted": 0, "steps_calibrated": 0,
         }
         self.fix_counts: dict[str, dict[str, int]] = {
-            s: {"accepted": 0, "rejected": 0, "dropped": 0, "reacquired": 0} for s in SOURCES
+            s: {"accepted": 0, "rejected": 0, "dropped": 0, "reacquired": 0, "downweighted": 0}
+            for s in SOURCES
         }
         self.gates = {s: getattr(self.config, f"gate_prob_{s}") for s in SOURCES}
         self._last_fix_ns: dict[str, int] = {}
         self.fix_scale: dict[str, list[float]] = {}  # per source: [xy, yaw] R scale
-        self._rejected: dict[str, list[tuple[Fix, FloatArray, FloatArray]]] = {}
+        self._rejected: dict[str, list[tuple[Fix, FloatArray, FloatArray, FloatArray]]] = {}
+        self._recent_rejected: deque[tuple[str, Fix, FloatArray, FloatArray, FloatArray]] = (
+            deque())
         self.last_mode = "waiting"
 
     # ================================================================== helpers
@@ -270,6 +284,23 @@ class FusionFilter:
         x = self.ekf.x
         for i in (TH, DL, MU):
             x[i] = wrap_angle(float(x[i]))
+
+    def _gauss_markov(self) -> list[tuple[tuple[int, ...], float, float]]:
+        """(state indices, steady-state sigma, correlation time) of the Gauss-Markov states:
+        the plane bias b, VIO's drift v, the marker bias m (position) and m_yaw."""
+        c = self.config
+        out = [((BX, BY), c.plane_bias_sigma_m, c.plane_bias_time_s),
+               ((VX, VY), c.vio_drift_sigma, c.vio_drift_time_s),
+               ((MX, MY), c.marker_bias_sigma_m, c.marker_bias_time_s),
+               ((MT,), c.marker_yaw_bias_sigma_rad, c.marker_bias_time_s)]
+        return [o for o in out if o[2] > 0.0]
+
+    def _bias_sigma(self, i: int) -> float:
+        """Steady-state sigma of bias state i (0 when it is not modelled)."""
+        c = self.config
+        return {BX: c.plane_bias_sigma_m, BY: c.plane_bias_sigma_m,
+                MX: c.marker_bias_sigma_m, MY: c.marker_bias_sigma_m,
+                MT: c.marker_yaw_bias_sigma_rad}[i]
 
     def _record(self, t_ns: int) -> None:
         self.pos_hist.append((t_ns, float(self.x[PX]), float(self.x[PY])))
@@ -329,17 +360,16 @@ class FusionFilter:
         q[DL] = c.pdr_heading_rw_rad_per_sqrt_s**2 * dt
         q[BL] = c.length_bias_rw_m_per_sqrt_s**2 * dt
         q[MU] = c.mount_rw_rad_per_sqrt_s**2 * dt
-        # b <- e^(-dt/tau_b) b, v <- e^(-dt/tau_v) v, the rest unchanged;  P = F P F' + Q
+        # b <- e^(-dt/tau_b) b, v <- e^(-dt/tau_v) v, m <- e^(-dt/tau_m) m, the rest
+        # unchanged;  P = F P F' + Q
         F = np.eye(DIM)
         x = self.x.copy()
-        for (i, j), sigma, tau in (((BX, BY), c.plane_bias_sigma_m, c.plane_bias_time_s),
-                                   ((VX, VY), c.vio_drift_sigma, c.vio_drift_time_s)):
-            if tau > 0.0:  # b and v: first-order Gauss-Markov
-                phi = math.exp(-dt / tau)
-                F[i, i] = F[j, j] = phi
+        for idx, sigma, tau in self._gauss_markov():
+            phi = math.exp(-dt / tau)  # first-order Gauss-Markov
+            for i in idx:
+                F[i, i] = phi
                 x[i] *= phi
-                x[j] *= phi
-                q[i] = q[j] = sigma**2 * (1.0 - phi * phi)
+                q[i] = sigma**2 * (1.0 - phi * phi)
         self._predict(x, F, np.diag(q))
         self._record(t_ns)
 
@@ -584,33 +614,121 @@ class FusionFilter:
     def fix(self, source: str, fx: Fix, pdr: PdrHeading | None, pdr_dyaw_since: float,
             now_ns: int, imu_fresh: bool) -> FixResult:
         """An absolute fix from `source` (one of SOURCES). `pdr` is the PDR heading now and
-        `pdr_dyaw_since` its change since the fix's stamp."""
+        `pdr_dyaw_since` its change since the fix's stamp. The steps: covariance (`_fix_cov`),
+        measurement model (`_fix_model`), gate, adaptation (`_adapt`, accepted fixes only),
+        robust weighting (`_robust_scale`), update; a rejected fix may re-acquire
+        (`_reacquire`)."""
         c = self.config
         counts = self.fix_counts[source]
         age = (now_ns - fx.t_ns) * 1e-9
         if age > c.fix_max_age_s:
             counts["dropped"] += 1
             return FixResult("dropped", reason=f"{age:.1f} s old")
-        cov = np.array(fx.cov_xy, float).reshape(2, 2)
-        cov = 0.5 * (cov + cov.T) + np.eye(2) * c.fix_min_sigma_m**2
-        yaw_var = fx.yaw_var
-        has_yaw = math.isfinite(yaw_var) and yaw_var <= c.fix_max_yaw_sigma_rad**2
-        yaw_var = max(yaw_var, c.fix_min_yaw_sigma_rad**2) if has_yaw else math.inf
+        cov, has_yaw, yaw_var, c_py, lever = self._fix_cov(fx)
         if not self.initialized:
             return self._initialize(source, fx, cov, has_yaw, yaw_var, pdr, pdr_dyaw_since,
-                                    now_ns)
+                                    now_ns, lever)
         self.advance(max(now_ns, self.t_ns or now_ns), imu_fresh)
         shift = self._motion_since(fx.t_ns)
         if shift is None:
             counts["dropped"] += 1
             return FixResult("dropped", reason="older than the motion history")
+        z, h, H, R, angles = self._fix_model(source, fx, shift, cov, has_yaw, yaw_var, c_py,
+                                             lever, pdr, pdr_dyaw_since, age)
+        n = len(z)
+        # successive fixes of one source share most of their error (same planes, same
+        # tag): R_eff = R max(1, tau / dt), dt = time since that source's last accepted fix
+        last = self._last_fix_ns.get(source)
+        dt_fix = math.inf if last is None else max((fx.t_ns - last) * 1e-9, 1e-3)
+        R = R * max(1.0, c.fix_correlation_time_s / dt_fix)
+        # a source that under-reports its covariance is found out by its innovations:
+        # R is scaled by a per-source factor that follows the normalised innovation
+        # squared (NIS) of its accepted fixes (adaptive R, Mehra 1970), never below 1
+        scale = self.fix_scale.setdefault(source, [1.0, 1.0])
+        sc = np.ones(n)
+        sc[:2] = math.sqrt(scale[0])
+        if n == 3:
+            sc[2] = math.sqrt(scale[1])
+        R = R * np.outer(sc, sc)
+        y = _residual(angles)(z, h)
+        hph = H @ self.P @ H.T
+        S = hph + R
+        d2 = float(y @ np.linalg.solve(S, y))
+        thr = float(chi2.ppf(self.gates[source], n))
+        if not math.isfinite(d2) or d2 > thr:
+            counts["rejected"] += 1
+            self._note_rejected(source, fx, y, R)
+            if self._reacquire(source, fx, cov, has_yaw, yaw_var, lever, pdr, pdr_dyaw_since,
+                               now_ns, z[:2]):
+                counts["reacquired"] = counts.get("reacquired", 0) + 1
+                return FixResult("reacquired", d2, thr)
+            return FixResult("rejected", d2, thr, "gate")
+        self._rejected.pop(source, None)
+        self._last_fix_ns[source] = fx.t_ns
+        self._adapt(scale, y, S, n)
+        # heavy tails: the excess of an accepted fix's normalised innovation over the
+        # Huber threshold is put on the fix (R <- alpha R), never on the state
+        alpha = self._robust_scale(y, hph, R, float(chi2.ppf(c.fix_robust_prob, n)))
+        if alpha > 1.0:
+            counts["downweighted"] = counts.get("downweighted", 0) + 1
+        self._update(z, h, H, alpha * R, angles)
+        if math.isfinite(fx.z_var) and fx.z_var < 1e3:
+            self.z_m, self.z_var = fx.z, max(fx.z_var, 1e-4)
+        counts["accepted"] += 1
+        self._record(self.t_ns or now_ns)
+        return FixResult("accepted", d2, thr)
+
+    def _fix_cov(self, fx: Fix) -> tuple[FloatArray, bool, float, FloatArray, FloatArray]:
+        """(position covariance, has_yaw, yaw variance, cov(position, yaw), lever arm) of a
+        fix, floored: the lever arm g = cov(p, yaw) / var(yaw) is how far the position
+        moves per radian of the fix's yaw error (a marker fix: the device-to-tag offset
+        turned by 90 deg). The cross terms are dropped when the (x, y, yaw) covariance they
+        make is not positive semi-definite, or the fix gives no yaw."""
+        c = self.config
+        cov = np.array(fx.cov_xy, float).reshape(2, 2)
+        cov = 0.5 * (cov + cov.T) + np.eye(2) * c.fix_min_sigma_m**2
+        yaw_var = fx.yaw_var
+        has_yaw = math.isfinite(yaw_var) and yaw_var <= c.fix_max_yaw_sigma_rad**2
+        yaw_var = max(yaw_var, c.fix_min_yaw_sigma_rad**2) if has_yaw else math.inf
+        c_py = np.zeros(2)
+        lever = np.zeros(2)
+        if has_yaw and fx.cov_xy_yaw is not None:
+            cand = np.asarray(fx.cov_xy_yaw, float).reshape(2)
+            full = np.zeros((3, 3))
+            full[:2, :2], full[2, 2] = cov, yaw_var
+            full[:2, 2] = full[2, :2] = cand
+            if np.all(np.isfinite(cand)) and float(np.linalg.eigvalsh(full).min()) >= -1e-12:
+                c_py = cand
+                lever = cand / max(fx.yaw_var, 1e-12)
+        return cov, has_yaw, yaw_var, c_py, lever
+
+    def _fix_model(self, source: str, fx: Fix, shift: FloatArray, cov: FloatArray,
+                   has_yaw: bool, yaw_var: float, c_py: FloatArray, lever: FloatArray,
+                   pdr: PdrHeading | None, pdr_dyaw_since: float, age: float
+                   ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, tuple[int, ...]]:
+        """(z, h, H, R, angle rows) of a fix:
+
+            z = [x, y (, yaw)] moved to now by the motion since its stamp
+            h = [p + b_s + g m_yaw_s (, yaw_ref + m_yaw_s)]
+            R = the fix's (x, y, yaw) covariance with its cross terms (+ the reference's
+                yaw noise, + 5 % of the motion it was moved by)
+
+        b_s, m_yaw_s: the source's bias states (SOURCE_BIAS), g its lever arm; yaw_ref is
+        yaw_vio + theta (or yaw_pdr + delta without VIO)."""
+        c = self.config
         x = self.x
-        z_list = [fx.x + float(shift[0]), fx.y + float(shift[1])]
+        pos_b, yaw_b = SOURCE_BIAS[source]
+        e = np.eye(DIM)
         h_list = [float(x[PX]), float(x[PY])]
-        H_rows = [np.eye(DIM)[PX], np.eye(DIM)[PY]]
-        if source == BIASED_SOURCE:  # h = p + b
-            h_list = [float(x[PX] + x[BX]), float(x[PY] + x[BY])]
-            H_rows[0][BX] = H_rows[1][BY] = 1.0
+        H_rows = [e[PX].copy(), e[PY].copy()]
+        for k in range(2):
+            if pos_b is not None and self._bias_sigma(pos_b[k]) > 0.0:  # h = p + b
+                h_list[k] += float(x[pos_b[k]])
+                H_rows[k][pos_b[k]] = 1.0
+            if yaw_b is not None and self._bias_sigma(yaw_b) > 0.0:  # + g m_yaw
+                h_list[k] += float(lever[k] * x[yaw_b])
+                H_rows[k][yaw_b] = float(lever[k])
+        z_list = [fx.x + float(shift[0]), fx.y + float(shift[1])]
         yaw_row = None
         if has_yaw:
             v = self._vio_at(fx.t_ns) if self.theta_valid else None
@@ -624,115 +742,217 @@ class FusionFilter:
         angles: tuple[int, ...] = ()
         if yaw_row is not None:
             z_list.append(fx.yaw)
-            h_list.append(float(wrap_angle(yaw_row[0])))
             row = np.zeros(DIM)
             row[yaw_row[1]] = 1.0
+            hy = yaw_row[0]
+            if yaw_b is not None and self._bias_sigma(yaw_b) > 0.0:
+                hy += float(x[yaw_b])
+                row[yaw_b] = 1.0
+            h_list.append(float(wrap_angle(hy)))
             H_rows.append(row)
             angles = (2,)
-        z = np.array(z_list)
-        h = np.array(h_list)
-        H = np.array(H_rows)
-        n = len(z)
+        n = len(z_list)
         R = np.zeros((n, n))
         R[:2, :2] = cov + np.eye(2) * (0.05 * float(np.hypot(*shift))) ** 2
-        if n == 3 and yaw_row is not None:
+        if yaw_row is not None:
             R[2, 2] = yaw_var + yaw_row[2]
-        # successive fixes of one source share most of their error (same planes, same
-        # tag): R_eff = R max(1, tau / dt), dt = time since that source's last accepted fix
-        last = self._last_fix_ns.get(source)
-        dt_fix = math.inf if last is None else max((fx.t_ns - last) * 1e-9, 1e-3)
-        R = R * max(1.0, c.fix_correlation_time_s / dt_fix)
-        # a source that under-reports its covariance is found out by its innovations:
-        # R is scaled by a per-source factor that follows the normalised innovation
-        # squared (NIS) of its fixes (adaptive R, Mehra 1970), never below 1
-        scale = self.fix_scale.setdefault(source, [1.0, 1.0])
-        R[:2, :2] *= scale[0]
+            R[:2, 2] = R[2, :2] = c_py
+        return np.array(z_list), np.array(h_list), np.array(H_rows), R, angles
+
+    def _adapt(self, scale: list[float], y: FloatArray, S: FloatArray, n: int) -> None:
+        """The per-source covariance scale follows the NIS of its accepted fixes (an
+        exponential average over `fix_adaptive_window` fixes, each NIS capped at 10 per
+        degree of freedom; never below 1, at most `fix_max_cov_scale`). Rejected fixes
+        never feed it: a scale they raised would widen the gate until the next outlier
+        passes."""
+        c = self.config
+        if c.fix_adaptive_window <= 0:
+            return
+        a = 1.0 / c.fix_adaptive_window
+        nis_xy = float(y[:2] @ np.linalg.solve(S[:2, :2], y[:2])) / 2.0
+        if not math.isfinite(nis_xy):
+            return
+        scale[0] = min(max(scale[0] * (1.0 + a * (min(nis_xy, 10.0) - 1.0)), 1.0),
+                       c.fix_max_cov_scale)
         if n == 3:
-            R[2, 2] *= scale[1]
-        y = _residual(angles)(z, h)
-        S = H @ self.P @ H.T + R
-        d2 = float(y @ np.linalg.solve(S, y))
-        if c.fix_adaptive_window > 0 and math.isfinite(d2):
-            a = 1.0 / c.fix_adaptive_window
-            nis_xy = float(y[:2] @ np.linalg.solve(S[:2, :2], y[:2])) / 2.0
-            scale[0] = min(max(scale[0] * (1.0 + a * (min(nis_xy, 10.0) - 1.0)), 1.0),
+            nis_yaw = float(y[2] ** 2 / S[2, 2])
+            scale[1] = min(max(scale[1] * (1.0 + a * (min(nis_yaw, 10.0) - 1.0)), 1.0),
                            c.fix_max_cov_scale)
-            if n == 3:
-                nis_yaw = float(y[2] ** 2 / S[2, 2])
-                scale[1] = min(max(scale[1] * (1.0 + a * (min(nis_yaw, 10.0) - 1.0)), 1.0),
-                               c.fix_max_cov_scale)
-        thr = float(chi2.ppf(self.gates[source], n))
-        if not math.isfinite(d2) or d2 > thr:
-            counts["rejected"] += 1
-            rej = self._rejected.setdefault(source, [])
-            rej.append((fx, y[:2].copy(), R[:2, :2].copy()))
-            if self._reacquire(source, fx, cov, has_yaw, yaw_var, pdr, pdr_dyaw_since, now_ns):
-                counts["reacquired"] = counts.get("reacquired", 0) + 1
-                return FixResult("reacquired", d2, thr)
-            return FixResult("rejected", d2, thr, "gate")
-        self._rejected.pop(source, None)
-        self._last_fix_ns[source] = fx.t_ns
-        self._update(z, h, H, R, angles)
-        if math.isfinite(fx.z_var) and fx.z_var < 1e3:
-            self.z_m, self.z_var = fx.z, max(fx.z_var, 1e-4)
-        counts["accepted"] += 1
-        self._record(self.t_ns or now_ns)
-        return FixResult("accepted", d2, thr)
+
+    @staticmethod
+    def _robust_scale(y: FloatArray, hph: FloatArray, R: FloatArray, k2: float) -> float:
+        """Huber weighting on the normalised innovation: alpha >= 1 such that
+        y' (H P H' + alpha R)^-1 y = k2 when d^2 exceeds k2 (1 otherwise), found by
+        bisection on log(alpha); the fix then counts with weight 1/alpha. d^2 falls
+        monotonically in alpha, so the root is unique."""
+
+        def d2(alpha: float) -> float:
+            return float(y @ np.linalg.solve(hph + alpha * R, y))
+
+        if not d2(1.0) > k2:
+            return 1.0
+        lo, hi = 0.0, math.log(1e8)
+        if d2(math.exp(hi)) > k2:
+            return math.exp(hi)
+        for _ in range(40):
+            mid = 0.5 * (lo + hi)
+            if d2(math.exp(mid)) > k2:
+                lo = mid
+            else:
+                hi = mid
+        return math.exp(hi)
+
+    def _note_rejected(self, source: str, fx: Fix, y: FloatArray, R: FloatArray) -> None:
+        """Keep a rejected fix's position innovation, its R and the filter position for
+        re-acquisition: per source (consecutive ones), and across sources (the recent
+        ones, for confirmation by an independent source)."""
+        rec = (fx, y[:2].copy(), R[:2, :2].copy(), np.array([self.x[PX], self.x[PY]]))
+        rej = self._rejected.setdefault(source, [])
+        rej.append(rec)
+        del rej[:-100]
+        self._recent_rejected.append((source, *rec))
+        while self._recent_rejected and (
+                fx.t_ns - self._recent_rejected[0][1].t_ns) * 1e-9 > self.config.reacquire_quiet_s:
+            self._recent_rejected.popleft()
 
     def _reacquire(self, source: str, fx: Fix, cov: FloatArray, has_yaw: bool,
-                   yaw_var: float, pdr: PdrHeading | None, pdr_dyaw_since: float,
-                   now_ns: int) -> bool:
-        """After `reacquire_after_rejections` consecutive rejected fixes of one source
-        that agree with each other (their innovations within the gate of one another),
-        while no other source had a fix accepted in the last `reacquire_quiet_s`, the
-        filter, not the source, is wrong: restart position (and theta/delta if the fix
-        has yaw) from the latest fix, keeping the PDR calibration."""
+                   yaw_var: float, lever: FloatArray, pdr: PdrHeading | None,
+                   pdr_dyaw_since: float, now_ns: int, z_now: FloatArray) -> bool:
+        """The filter, not the source, is wrong when (all of):
+
+        * `reacquire_after_rejections` or more consecutive rejected fixes of the source
+          agree with each other (their innovations within the gate of one another);
+        * no other source had a fix accepted in the last `reacquire_quiet_s`;
+        * they are confirmed: by an independent source (another source's rejected fix in
+          the last `reacquire_quiet_s` whose innovation agrees with theirs, within their
+          covariances + `reacquire_confirm_m`), or by VIO-consistent motion (the agreeing
+          fixes span `init_baseline_m` of the filter's VIO-carried motion: their
+          displacements are VIO's). Several fixes of one source at one place are never
+          enough: an equally biased source agrees with itself.
+
+        Then the position restarts from the latest fix (with the source's bias states back
+        at their prior, p anti-correlated with them); theta, the VIO-carried heading, is
+        kept (a fix's yaw never overrides it here; accepted fixes correct it). Without VIO
+        the filter restarts from the fix as at the start, keeping the PDR calibration."""
         c = self.config
         rej = self._rejected.get(source, [])
         if c.reacquire_after_rejections <= 0 or len(rej) < c.reacquire_after_rejections:
             return False
-        rej = rej[-c.reacquire_after_rejections:]
         if any(src != source and (fx.t_ns - t) * 1e-9 < c.reacquire_quiet_s
                for src, t in self._last_fix_ns.items()):
             return False  # another source agrees with the filter: this one is wrong
-        ys = np.array([r[1] for r in rej])
-        spread = ys - ys.mean(axis=0)
+        thr2 = chi2.ppf(0.999, 2)
         rr = rej[-1][2] + np.eye(2) * 0.1**2
-        if max(float(d @ np.linalg.solve(rr, d)) for d in spread) > chi2.ppf(0.999, 2):
-            self._rejected[source] = rej[1:]
+        # the longest run of the latest fixes that agree with each other
+        while len(rej) >= c.reacquire_after_rejections:
+            ys = np.array([r[1] for r in rej])
+            spread = ys - ys.mean(axis=0)
+            if max(float(d @ np.linalg.solve(rr, d)) for d in spread) <= thr2:
+                break
+            rej = rej[1:]
+        self._rejected[source] = rej
+        if len(rej) < c.reacquire_after_rejections:
             return False
-        keep = self.x.copy(), self.P.copy(), self.delta_valid
-        self.initialized = False
-        self.theta_valid = False
-        res = self._initialize(source, fx, cov, has_yaw, yaw_var, pdr, pdr_dyaw_since, now_ns)
-        if res.status != "initialized":
-            self.ekf.x, self.ekf.P = keep[0], keep[1]
-            self.initialized, self.delta_valid = True, keep[2]
-            self.theta_valid = True
+        ybar = np.array([r[1] for r in rej]).mean(axis=0)
+        confirmed = False
+        for src, f2, y2, r2, _ in self._recent_rejected:
+            if src == source or (fx.t_ns - f2.t_ns) * 1e-9 > c.reacquire_quiet_s:
+                continue
+            dy = y2 - ybar
+            s2 = r2 + rej[-1][2] + np.eye(2) * c.reacquire_confirm_m**2
+            if float(dy @ np.linalg.solve(s2, dy)) <= thr2:
+                confirmed = True
+                break
+        if not confirmed and self.theta_valid:
+            path = max(float(np.hypot(*(r[3] - rej[0][3]))) for r in rej)
+            confirmed = path >= c.init_baseline_m
+        if not confirmed:
             return False
-        if not has_yaw:
-            # keep the old yaw knowledge, inflated
-            x, P = self.x.copy(), self.P.copy()
-            for i in (TH, DL, BL, MU):
-                x[i] = keep[0][i]
-                P[i, i] = keep[1][i, i] + (math.radians(5.0) ** 2 if i in (TH, DL) else 0.0)
-            self.ekf.x, self.ekf.P = x, P
-            self.theta_valid = self.vio_last is not None
-            self.delta_valid = keep[2]
-        elif keep[2]:
-            x, P = self.x.copy(), self.P.copy()
-            for i in (BL, MU):
-                x[i], P[i, i] = keep[0][i], keep[1][i, i]
-            self.ekf.x, self.ekf.P = x, P
+        if self.theta_valid:
+            self._restart_position(source, z_now, cov, lever)
+        else:
+            keep = self.x.copy(), self.P.copy(), self.delta_valid
+            self.initialized = False
+            res = self._initialize(source, fx, cov, has_yaw, yaw_var, pdr, pdr_dyaw_since,
+                                   now_ns, lever)
+            if res.status != "initialized":
+                self.ekf.x, self.ekf.P = keep[0], keep[1]
+                self.initialized, self.delta_valid = True, keep[2]
+                return False
+            if keep[2]:
+                x, P = self.x.copy(), self.P.copy()
+                for i in (BL, MU):
+                    x[i], P[i, i] = keep[0][i], keep[1][i, i]
+                if not has_yaw:
+                    x[DL], P[DL, DL] = keep[0][DL], keep[1][DL, DL] + math.radians(5.0) ** 2
+                    self.delta_valid = True
+                self.ekf.x, self.ekf.P = x, P
         self._rejected.pop(source, None)
         self._last_fix_ns[source] = fx.t_ns
         self.counts["reacquired"] = self.counts.get("reacquired", 0) + 1
+        self._record(self.t_ns or now_ns)
         return True
 
+    def _restart_position(self, source: str, z: FloatArray, cov: FloatArray,
+                          lever: FloatArray) -> None:
+        """p <- z - (the source's bias terms), the source's bias states back at their prior
+        (0, steady-state variance), p uncorrelated with the rest; everything else kept."""
+        x, P = self.x.copy(), self.P.copy()
+        idx = [PX, PY, *self._bias_indices(source)]
+        for i in idx:
+            P[i, :] = 0.0
+            P[:, i] = 0.0
+            x[i] = 0.0
+        x[PX], x[PY] = float(z[0]), float(z[1])
+        P[:2, :2] = cov
+        for i in self._bias_indices(source):
+            P[i, i] = self._bias_sigma(i) ** 2
+        self._couple_bias(P, self._bias_rows(source, lever, ()))
+        self.ekf.x, self.ekf.P = x, 0.5 * (P + P.T)
+
+    def _bias_indices(self, source: str) -> list[int]:
+        pos_b, yaw_b = SOURCE_BIAS[source]
+        out = list(pos_b) if pos_b is not None else []
+        if yaw_b is not None:
+            out.append(yaw_b)
+        return [i for i in out if self._bias_sigma(i) > 0.0]
+
+    def _bias_rows(self, source: str, lever: FloatArray, yaw_states: tuple[int, ...]
+                   ) -> FloatArray:
+        """D with state = (fix value) + D b for a state taken from a fix of `source`: the
+        position rows -1 on b_s and -g on m_yaw_s, the yaw rows (`yaw_states`: theta and/or
+        delta set from the fix's yaw) -1 on m_yaw_s."""
+        D = np.zeros((DIM, DIM))
+        pos_b, yaw_b = SOURCE_BIAS[source]
+        for k, i in enumerate((PX, PY)):
+            if pos_b is not None and self._bias_sigma(pos_b[k]) > 0.0:
+                D[i, pos_b[k]] = -1.0
+            if yaw_b is not None and self._bias_sigma(yaw_b) > 0.0:
+                D[i, yaw_b] = -float(lever[k])
+        if yaw_b is not None and self._bias_sigma(yaw_b) > 0.0:
+            for i in yaw_states:
+                D[i, yaw_b] = -1.0
+        return D
+
+    def _couple_bias(self, P: FloatArray, D: FloatArray) -> None:
+        """A state x = z + D b taken from a fix whose bias states b have the covariance Sb
+        (diagonal, in P): cov(x) = R + D Sb D', cov(x, b) = D Sb (in place)."""
+        sb = np.zeros((DIM, DIM))
+        for i in (BX, BY, MX, MY, MT):
+            sb[i, i] = P[i, i]
+        ds = D @ sb
+        P += ds @ D.T + ds + ds.T
+
     def _initialize(self, source: str, fx: Fix, cov: FloatArray, has_yaw: bool, yaw_var: float,
-                    pdr: PdrHeading | None, pdr_dyaw_since: float, now_ns: int) -> FixResult:
+                    pdr: PdrHeading | None, pdr_dyaw_since: float, now_ns: int,
+                    lever: FloatArray | None = None) -> FixResult:
         """The first accepted fix: position from it; theta/delta from its yaw, or from the
-        PDR heading (magnetometer + declination prior), or from a second fix."""
+        PDR heading (magnetometer + declination prior), or from a second fix. What is taken
+        from the fix carries the source's bias states' uncertainty (`_couple_bias`), and
+        position and yaw taken from it keep the fix's cross-covariance."""
+        lever = np.zeros(2) if lever is None else lever
+        c_py = lever * fx.yaw_var if has_yaw and math.isfinite(fx.yaw_var) else np.zeros(2)
+        yaw_states: list[int] = []
         c = self.config
         v = self._vio_at(fx.t_ns) or (self.vio_last if self.vio_last is not None and
                                       abs(now_ns - self.vio_last.t_ns) < 0.5e9 else None)
@@ -743,17 +963,21 @@ class FusionFilter:
         P[:2, :2] = cov
         P[BL, BL] = c.length_bias_sigma0_m**2
         P[MU, MU] = c.mount_sigma0_rad**2
-        self._init_bias(P, source)
+        self._init_bias(P)
         theta_ok = delta_ok = False
         if has_yaw:
             if v is not None:
                 x[TH], P[TH, TH], theta_ok = wrap_angle(fx.yaw - v.yaw), yaw_var, True
+                yaw_states.append(TH)
             if pdr_yaw is not None:
                 x[DL] = wrap_angle(fx.yaw - pdr_yaw)
                 P[DL, DL] = yaw_var + c.step_heading_sigma_rad**2
                 delta_ok = True
+                yaw_states.append(DL)
                 if theta_ok:
                     P[TH, DL] = P[DL, TH] = yaw_var
+            for j in yaw_states:
+                P[:2, j] = P[j, :2] = c_py
         elif pdr is not None and pdr.referenced and pdr_yaw is not None:
             # delta prior: map y is true north, pdr_odom y magnetic north
             x[DL] = -c.magnetic_declination_rad
@@ -768,6 +992,7 @@ class FusionFilter:
             return self._two_fix_init(source, fx, cov, v, pdr, now_ns)
         P[DL, DL] = P[DL, DL] if delta_ok else 1.0
         P[TH, TH] = P[TH, TH] if theta_ok else 1.0
+        self._couple_bias(P, self._bias_rows(source, lever, tuple(yaw_states)))
         self.ekf.x, self.ekf.P = x, P
         self.initialized = True
         self.theta_valid, self.delta_valid = theta_ok, delta_ok
@@ -782,16 +1007,12 @@ class FusionFilter:
         self._last_fix_ns[source] = fx.t_ns
         return FixResult("initialized")
 
-    def _init_bias(self, P: FloatArray, source: str) -> None:
-        """b and v start at 0 with their steady-state variances; a position taken from a
-        biased fix (p = z - b) carries b's variance too, anti-correlated with b."""
-        P[VX, VX] = P[VY, VY] = self.config.vio_drift_sigma**2
-        v = self.config.plane_bias_sigma_m**2
-        P[BX, BX] = P[BY, BY] = v
-        if source == BIASED_SOURCE:
-            P[PX, PX] += v
-            P[PY, PY] += v
-            P[PX, BX] = P[BX, PX] = P[PY, BY] = P[BY, PY] = -v
+    def _init_bias(self, P: FloatArray) -> None:
+        """b, v and m start at 0 with their steady-state variances (in place); a state taken
+        from a fix then gets their share through `_couple_bias`."""
+        for idx, sigma, _ in self._gauss_markov():
+            for i in idx:
+                P[i, i] = sigma**2
 
     def _two_fix_init(self, source: str, fx: Fix, cov: FloatArray, v: VioPose | None,
                       pdr: PdrHeading | None, now_ns: int) -> FixResult:
@@ -817,7 +1038,10 @@ class FusionFilter:
         P[TH, TH] = sig**2 + (0.02 * float(np.hypot(*do)) / float(np.hypot(*dm))) ** 2
         P[BL, BL] = c.length_bias_sigma0_m**2
         P[MU, MU] = c.mount_sigma0_rad**2
-        self._init_bias(P, source)
+        for i in (BX, BY, VX, VY, MX, MY, MT):
+            P[i, :] = P[:, i] = 0.0
+        self._init_bias(P)
+        self._couple_bias(P, self._bias_rows(source, np.zeros(2), ()))
         self.ekf.x, self.ekf.P = x, P
         self.initialized, self.theta_valid, self.delta_valid = True, True, False
         self.t_ns = max(now_ns, fx.t_ns)
