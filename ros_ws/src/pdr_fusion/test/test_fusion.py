@@ -411,8 +411,11 @@ def test_reacquiring_from_plane_fixes_restarts_with_their_offset_uncertainty() -
     assert f.P[PX, BX] == 0.0
     statuses = []
     t = 20.0
-    for _ in range(cfg.reacquire_after_rejections):
+    for k in range(cfg.reacquire_after_rejections):
         vio(t)
+        if k == cfg.reacquire_after_rejections - 1:
+            # an independent source agrees with them (a restart needs its confirmation)
+            assert fix("relocalization", t - 0.1, 5.0) == "rejected"
         statuses.append(fix("plane_matcher", t, 5.0))  # plane fixes 5 m away, agreeing
         t += 0.5
     assert statuses[-1] == "reacquired", statuses

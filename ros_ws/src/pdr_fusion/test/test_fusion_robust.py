@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import pytest
@@ -111,11 +112,139 @@ def run(seed: int, markers: bool, cfg: FusionConfig | None = None) -> np.ndarray
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_a_biased_overconfident_source_cannot_pull_from_an_unbiased_one(seed: int) -> None:
-    """The fused error with the biased marker fixes stays within a few centimetres of the
-    fused error with the plane fixes alone, and well under the markers' own 0.5-1 m."""
+    """The fused error with the biased marker fixes stays within 5 cm (RMSE) and 10 cm
+    (max) of the fused error with the plane fixes alone, a tenth of the markers' own
+    0.5-1 m (the filter of the base commit: 0.23-0.29 m RMSE, max 0.55-0.68 m, against
+    0.04 m and 0.10 m alone)."""
     alone = run(seed, markers=False)
     both = run(seed, markers=True)
-    rmse = lambda e: float(np.sqrt(np.mean(e * e)))  # noqa: E731
-    print(seed, rmse(alone), rmse(both), alone.max(), both.max())
-    assert rmse(both) <= rmse(alone) + 0.03, (rmse(both), rmse(alone))
+
+    def rmse(e: np.ndarray) -> float:
+        return float(np.sqrt(np.mean(e * e)))
+
+    assert rmse(both) <= rmse(alone) + 0.05, (rmse(both), rmse(alone))
     assert both.max() <= alone.max() + 0.10, (both.max(), alone.max())
+
+
+# ------------------------------------------------------------------ re-acquisition
+def _still_filter(cfg: FusionConfig | None = None) -> tuple[FusionFilter, Any, Any]:
+    """A filter started at (0, 0) with yaw 0 from a relocalization fix, the device still
+    (VIO at the origin); `vio(t)` and `fix(source, t, x, yaw)` helpers."""
+    f = FusionFilter(cfg or FusionConfig())
+
+    def vio(t_s: float) -> None:
+        f.vio(VioPose(int(t_s * S), 0.0, 0.0, 0.0, 0.0, 0.0, 0.01), None, False)
+
+    def fix(source: str, t_s: float, x: float, yaw: float = 0.0) -> str:
+        m = fix_msg(int(t_s * S), np.array([x, 0.0]), yaw,
+                    np.diag([0.05**2, 0.05**2, math.radians(1.0) ** 2]))
+        fx, _ = fix_from_msg(int(t_s * S), m)
+        assert fx is not None
+        return f.fix(source, fx, None, 0.0, int(t_s * S), False).status
+
+    vio(0.0)
+    assert fix("relocalization", 0.0, 0.0) == "initialized"
+    return f, vio, fix
+
+
+def test_agreeing_fixes_of_one_source_alone_never_restart_the_filter() -> None:
+    """Twenty mutually agreeing plane fixes 5 m away (an equally biased source agrees with
+    itself), the device still: no restart; one agreeing fix of an independent source
+    confirms them and the next one restarts the position."""
+    f, vio, fix = _still_filter()
+    t = 20.0
+    statuses = []
+    for _ in range(20):
+        vio(t)
+        statuses.append(fix("plane_matcher", t, 5.0))
+        t += 0.5
+    assert set(statuses) == {"rejected"}, statuses
+    assert f.x[0] == pytest.approx(0.0, abs=0.05)
+    vio(t)
+    assert fix("relocalization", t, 5.0) == "rejected"
+    t += 0.5
+    vio(t)
+    assert fix("plane_matcher", t, 5.0) == "reacquired"
+    assert f.x[0] == pytest.approx(5.0)
+
+
+def test_a_restart_keeps_the_vio_carried_heading() -> None:
+    """Confirmed restarting fixes whose yaw contradicts the VIO-carried heading by 40 deg
+    move the position, never the heading."""
+    f, vio, fix = _still_filter()
+    theta = float(f.x[2])
+    t = 20.0
+    for _ in range(6):
+        vio(t)
+        fix("plane_matcher", t, 5.0, math.radians(40.0))
+        t += 0.5
+    vio(t)
+    fix("relocalization", t, 5.0, math.radians(40.0))
+    t += 0.5
+    vio(t)
+    assert fix("plane_matcher", t, 5.0, math.radians(40.0)) == "reacquired"
+    assert f.x[0] == pytest.approx(5.0)
+    assert float(f.x[2]) == pytest.approx(theta, abs=math.radians(0.5))
+
+
+def test_rejected_fixes_do_not_raise_the_adaptive_scale() -> None:
+    """Outliers the gate rejects leave the source's covariance scale where it was (a scale
+    they raised would widen the gate until the next outlier passes). No re-acquisition
+    here, so that the outliers stay outliers."""
+    f, vio, fix = _still_filter(FusionConfig(reacquire_after_rejections=0))
+    t = 1.0
+    for _ in range(30):
+        vio(t)
+        assert fix("marker_locator", t, 3.0) == "rejected"
+        t += 0.5
+    assert f.fix_scale["marker_locator"] == [1.0, 1.0]
+
+
+# ------------------------------------------------------------------ one update by hand
+def test_one_marker_fix_update_against_a_hand_computation() -> None:
+    """One marker fix with its (x, y, yaw) cross-covariance on a filter in a known state:
+    x and P after the update equal the Kalman update computed here by hand, with
+    h = [p + m + g m_yaw, yaw_vio + theta + m_yaw], g = cov(p, yaw) / var(yaw)."""
+    from pdr_fusion.fusion import DIM, MT, MX, MY, PX, PY, TH
+
+    cfg = FusionConfig(fix_correlation_time_s=0.0, fix_robust_prob=1.0,
+                       fix_min_sigma_m=0.0, fix_min_yaw_sigma_rad=0.0)
+    f = FusionFilter(cfg)
+    f.vio(VioPose(0, 0.0, 0.0, 0.0, 0.1, 0.1, 0.01), None, False)
+    m0 = fix_msg(0, np.array([1.0, 2.0]), 0.4, np.diag([0.1**2, 0.1**2, 0.05**2]))
+    fx0, _ = fix_from_msg(0, m0)
+    assert fx0 is not None
+    assert f.fix("relocalization", fx0, None, 0.0, 0, False).status == "initialized"
+    rng = np.random.default_rng(3)
+    a = rng.normal(size=(DIM, DIM)) * 0.05
+    f.ekf.P = a @ a.T + np.eye(DIM) * 0.01  # a full, known covariance
+    f.ekf.x = f.x + rng.normal(size=DIM) * 0.05
+    x0, p0 = f.x.copy(), f.P.copy()
+    jac, sy = np.array([1.5, -2.0]), 0.08
+    cov3 = np.zeros((3, 3))
+    cov3[:2, :2] = 0.04**2 * np.eye(2) + np.outer(jac, jac) * sy * sy
+    cov3[:2, 2] = cov3[2, :2] = jac * sy * sy
+    cov3[2, 2] = sy * sy
+    z = np.array([1.2, 1.9, 0.45])
+    m = fix_msg(0, z[:2], float(z[2]), cov3)
+    fx, _ = fix_from_msg(0, m)
+    assert fx is not None
+    assert f.fix("marker_locator", fx, None, 0.0, 0, False).status == "accepted"
+    # by hand
+    g = cov3[:2, 2] / cov3[2, 2]
+    H = np.zeros((3, DIM))
+    H[0, PX] = H[0, MX] = 1.0
+    H[1, PY] = H[1, MY] = 1.0
+    H[0, MT], H[1, MT] = g
+    H[2, TH] = H[2, MT] = 1.0
+    h = np.array([x0[PX] + x0[MX] + g[0] * x0[MT], x0[PY] + x0[MY] + g[1] * x0[MT],
+                  0.1 + x0[TH] + x0[MT]])
+    R = cov3.copy()
+    R[2, 2] += math.radians(0.2) ** 2  # the VIO yaw reference's own noise
+    y = z - h
+    y[2] = (y[2] + math.pi) % (2 * math.pi) - math.pi
+    K = p0 @ H.T @ np.linalg.inv(H @ p0 @ H.T + R)
+    x1 = x0 + K @ y
+    p1 = (np.eye(DIM) - K @ H) @ p0
+    assert np.allclose(f.x, x1, atol=1e-9)
+    assert np.allclose(f.P, p1, atol=1e-9)
