@@ -58,6 +58,10 @@ PDR_STEPS_TOPIC = "/pdr/steps"
 PDR_ODOM_TOPIC = "/pdr/odom"
 BASELINE_KEY = "raw_vio"
 
+#: the 95 % quantile of chi-square with 2 degrees of freedom, -2 ln(0.05): a consistent
+#: 2D position covariance has 95 % of its NEES values below it
+CHI2_2_95 = 5.991464547107979
+FUSED_TOPIC = "/localization/odom"
 #: below this quaternion norm a sample's orientation is taken as invalid
 _MIN_QUAT_NORM = 1e-9
 #: the start alignment needs this much displacement (m) to estimate a rotation from the path
@@ -120,6 +124,7 @@ class PoseSeries:
     quat: FloatArray  # (N, 4) unit quaternions (x, y, z, w)
     invalid: int
     frames: frozenset[str]
+    cov_xy: FloatArray | None = None  # (N, 2, 2) x-y block of the pose covariance, if any
 
 
 @dataclass(frozen=True)
@@ -150,10 +155,14 @@ class _PoseRows:
     def __init__(self) -> None:
         self.stamps: list[int] = []
         self.rows: list[tuple[float, float, float, float, float, float, float]] = []
+        self.covs: list[tuple[float, float, float, float]] = []
         self.frames: set[str] = set()
 
     def add(self, msgtype: str, msg: Any) -> None:
         position, q = pose_parts(msgtype, msg)
+        if msgtype in (ODOMETRY, POSE_COV_STAMPED):
+            c = msg.pose.covariance  # 6x6 row-major over (x, y, z, roll, pitch, yaw)
+            self.covs.append((float(c[0]), float(c[1]), float(c[6]), float(c[7])))
         self.stamps.append(stamp_to_ns(msg.header.stamp))
         self.rows.append(
             (
@@ -176,7 +185,12 @@ class _PoseRows:
         t, a, qn = t[ok], a[ok], qn[ok]
         order = np.argsort(t, kind="stable")
         quat = a[order, 3:] / qn[order, None]
-        return PoseSeries(t[order], a[order, :3], quat, int((~ok).sum()), frozenset(self.frames))
+        cov = None
+        if self.covs and len(self.covs) == len(self.rows):
+            cov = np.asarray(self.covs, dtype=np.float64).reshape(-1, 2, 2)[ok][order]
+        return PoseSeries(
+            t[order], a[order, :3], quat, int((~ok).sum()), frozenset(self.frames), cov
+        )
 
 
 def pose_parts(msgtype: str, msg: Any) -> tuple[Any, Any]:
@@ -443,6 +457,7 @@ def _empty_entry(spec_label: str, topic: str, kind: str, frame: str) -> dict[str
         "fix_count": None,
         "fix_rate_hz": None,
         "fix_error_m": None,
+        "nees_position": None,
         "updates": None,
         "alignment": None,
         "note": None,
@@ -511,6 +526,83 @@ def score_fixes(
     err = np.linalg.norm(track.xy[ok] - g_xy[ok], axis=1)
     entry["fix_error_m"] = error_stats(err)
     return track.t_ns[ok], err
+
+
+def position_nees(
+    track: Track2D, cov_xy: FloatArray, truth: Track2D, st: Settings
+) -> tuple[dict[str, Any] | None, IntArray, FloatArray]:
+    """The position NEES of a covariance-carrying track at each of its own stamps:
+    e' P^-1 e with e the 2D error against the truth sampled at the stamp (the estimate rule)
+    and P the x-y block of the message's own covariance (dimension 2: mean 2 when the
+    covariance is right). Stamps without a truth sample are left out; stamps whose P is not
+    finite and positive definite are counted in `skipped`. Returns the metrics entry (None
+    without any sample) and the stamps and values."""
+    g_xy, _, ok = sample_track(truth, track.t_ns, st.max_age_ns, st.interpolate)
+    p = np.asarray(cov_xy, dtype=np.float64).reshape(-1, 2, 2)
+    a, d = p[:, 0, 0], p[:, 1, 1]
+    b = 0.5 * (p[:, 0, 1] + p[:, 1, 0])
+    with np.errstate(invalid="ignore", over="ignore"):
+        det = a * d - b * b
+        good = np.isfinite(p).all(axis=(1, 2)) & (a > 0.0) & (d > 0.0) & (det > 0.0)
+    use = ok & good
+    e = track.xy[use] - g_xy[use]
+    ex, ey = e[:, 0], e[:, 1]
+    # [ex ey] [[a b] [b d]]^-1 [ex ey]' = (d ex^2 - 2 b ex ey + a ey^2) / det
+    nees = (d[use] * ex * ex - 2.0 * b[use] * ex * ey + a[use] * ey * ey) / det[use]
+    if not ok.any():
+        return None, track.t_ns[use], nees
+    entry: dict[str, Any] = {
+        "dim": 2,
+        "count": int(use.sum()),
+        "skipped": int((ok & ~good).sum()),
+        "mean": float(nees.mean()) if nees.size else None,
+        "median": float(np.median(nees)) if nees.size else None,
+        "in_95": float((nees <= CHI2_2_95).mean()) if nees.size else None,
+        "bound_95": CHI2_2_95,
+    }
+    return entry, track.t_ns[use], nees
+
+
+def rotate_cov_xy(cov_xy: FloatArray, yaw_rad: float) -> FloatArray:
+    """The x-y covariances seen through a rotation by `yaw_rad`: R P R'."""
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    r = np.array([[c, -s], [s, c]])
+    return np.asarray(r @ cov_xy @ r.T, dtype=np.float64)
+
+
+def fused_at_source_stamps(
+    fused: Track2D, source_t_ns: IntArray, source_err_m: FloatArray, truth: Track2D,
+    st: Settings,
+) -> dict[str, Any]:
+    """The fused track's error at a fix source's own stamps (sampled by the estimate rule),
+    beside the source's own error at the same stamps: a comparison on the same instants.
+    `source_t_ns` / `source_err_m` are the source's scored stamps and errors
+    (`score_fixes`); stamps where the fused track has no estimate are left out of both."""
+    f_xy, _, f_ok = sample_track(fused, source_t_ns, st.max_age_ns, st.interpolate)
+    g_xy, _, g_ok = sample_track(truth, source_t_ns, st.max_age_ns, st.interpolate)
+    both = f_ok & g_ok
+    fe = np.linalg.norm(f_xy[both] - g_xy[both], axis=1)
+    se = np.asarray(source_err_m, dtype=np.float64)[both]
+
+    def stats(e: FloatArray) -> dict[str, float | None]:
+        if e.size == 0:
+            return {"rmse": None, "max": None}
+        return {"rmse": float(np.sqrt(np.mean(e * e))), "max": float(e.max())}
+
+    f, s = stats(fe), stats(se)
+
+    def ratio(a: float | None, b: float | None) -> float | None:
+        return a / b if a is not None and b is not None and b > 0.0 else None
+
+    return {
+        "stamps": int(source_t_ns.size),
+        "count": int(both.sum()),
+        "fused_missing": int((g_ok & ~f_ok).sum()),
+        "fused": f,
+        "source": s,
+        "rmse_ratio": ratio(f["rmse"], s["rmse"]),
+        "max_ratio": ratio(f["max"], s["max"]),
+    }
 
 
 # --------------------------------------------------------------------------- reading
@@ -705,10 +797,18 @@ def evaluate(
             )
             if track is None and s.t_ns.size:
                 entry["note"] = f"{spec.topic} does not overlap the ground truth in time"
+            elif track is not None and s.cov_xy is not None:
+                # the covariance is in pdr_odom: turned by the same alignment rotation
+                rot = math.radians(entry["alignment"]["rotation_deg"])
+                entry["nees_position"] = position_nees(
+                    track, rotate_cov_xy(s.cov_xy, rot), truth, st
+                )[0]
         else:
             track = to_track(s)
             if spec.kind == "fix":
                 fix_t, fix_e = score_fixes(entry, track, truth, st)
+            if s.cov_xy is not None:
+                entry["nees_position"] = position_nees(track, s.cov_xy, truth, st)[0]
         err = np.full(truth.size, np.nan)
         c_err = np.full(ckpts.t_ns.size, np.nan)
         if track is not None:
@@ -731,6 +831,17 @@ def evaluate(
             "distance_m": float(np.linalg.norm(s_v, axis=1).sum()),
         }
 
+    # ---- the fused output at each fix source's own stamps
+    at_stamps: dict[str, Any] | None = None
+    fused = next((sc for sc in scored if sc.key == FUSED_TOPIC), None)
+    if fused is not None and fused.track is not None and fused.track.size:
+        at_stamps = {"fused": FUSED_TOPIC, "sources": {}}
+        for sc in scored:
+            if sc.kind == "fix" and sc.fix_t_ns is not None and sc.fix_err_m is not None:
+                at_stamps["sources"][sc.key] = fused_at_source_stamps(
+                    fused.track, sc.fix_t_ns, sc.fix_err_m, truth, st
+                )
+
     walls_arr, walls_src = _resolve_walls(walls, truth_bag, warnings)
     metrics: dict[str, Any] = {
         "schema_version": SCHEMA_VERSION,
@@ -750,6 +861,7 @@ def evaluate(
             "checkpoints": int(ckpts.t_ns.size),
         },
         "sources": {sc.key: sc.metrics for sc in scored},
+        "fused_at_source_stamps": at_stamps,
         "pdr_steps": pdr_steps,
         "walls": walls_src,
         "warnings": warnings,
@@ -1011,6 +1123,9 @@ def format_table(metrics: dict[str, Any]) -> str:
                 + (f" {rate:.2f} Hz" if rate else "")
                 + (f", own-stamp rmse {own:.3f} m" if own is not None else "")
             )
+        nees = src.get("nees_position")
+        if nees is not None and nees["mean"] is not None:
+            notes.append(f"NEES {nees['mean']:.2f} ({100.0 * nees['in_95']:.0f}% in 95% bound)")
         if src["updates"] is not None:
             notes.append(f"{src['updates']} updates")
         if src["aligned"] is not None:
@@ -1037,6 +1152,15 @@ def format_table(metrics: dict[str, Any]) -> str:
             + f" {ckpt:>5} "
             + _fmt(ck["rmse_m"], ".3f", 7)
             + ("  " + ", ".join(notes) if notes else "")
+        )
+    at = metrics.get("fused_at_source_stamps") or {}
+    for topic, c in (at.get("sources") or {}).items():
+        if not c["count"]:
+            continue
+        lines.append(
+            f"{at['fused']} at the {c['count']} {topic} stamps: rmse {c['fused']['rmse']:.3f} "
+            f"vs {c['source']['rmse']:.3f} m, max {c['fused']['max']:.3f} vs "
+            f"{c['source']['max']:.3f} m (fused / source)"
         )
     steps = metrics.get("pdr_steps")
     truth = metrics.get("truth", {})

@@ -515,3 +515,131 @@ def test_all_sources_files_and_table(tmp_path: Path) -> None:
     assert "/pdr/steps:" in table
     data_rows = rows[2 : 2 + len(m["sources"])]
     assert len({r.index("%") for r in data_rows}) == 1  # fixed-width columns line up
+
+
+# --------------------------------------------------------------------------- NEES
+def _cov6(p2: np.ndarray) -> np.ndarray:
+    c = np.eye(6) * 0.01
+    c[:2, :2] = p2
+    return c
+
+
+def _hand_nees(e: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """One e' P^-1 e at a time, by solving P x = e."""
+    return np.array([float(ei @ np.linalg.solve(pi, ei)) for ei, pi in zip(e, p)])
+
+
+def test_position_nees_of_fixes_and_odometry_against_a_hand_computation(
+    tmp_path: Path,
+) -> None:
+    rng = np.random.default_rng(11)
+    t, xy, yaw = walk(curved=True)
+    truth = write_bag(tmp_path / "in", truth_items(t, xy, yaw))
+    k = np.arange(0, t.size, 4)
+    # a different covariance per fix, with cross terms; errors of about its size and more
+    a = rng.normal(size=(k.size, 2, 2))
+    p = a @ a.transpose(0, 2, 1) * 0.02 + np.eye(2) * 0.001
+    e = rng.normal(0.0, 0.3, (k.size, 2))
+    p[3] = 0.0  # no usable covariance: skipped and counted, not a NaN
+    items = [
+        (
+            "/marker_locator/fix",
+            int(t[j]),
+            msgs.pose_with_covariance_stamped(
+                int(t[j]), "map", (*(xy[j] + e[i]), 0.0), quat_from_yaw(float(yaw[j])),
+                _cov6(p[i]),
+            ),
+        )
+        for i, j in enumerate(k)
+    ]
+    # the fused odometry: a constant offset with one anisotropic covariance
+    po = np.array([[0.04, 0.01], [0.01, 0.09]])
+    d = np.array([0.2, -0.1])
+    items += [
+        (
+            "/localization/odom",
+            int(ti),
+            msgs.odometry(int(ti), "map", "base_link", (*(pi + d), 0.0),
+                          quat_from_yaw(float(ai)), _cov6(po)),
+        )
+        for ti, pi, ai in zip(t, xy, yaw)
+    ]
+    m = evaluate(write_bag(tmp_path / "out", items), truth)
+
+    keep = np.arange(k.size) != 3
+    ref = _hand_nees(e[keep], p[keep])
+    n = src(m, "/marker_locator/fix")["nees_position"]
+    assert n["dim"] == 2 and n["count"] == keep.sum() and n["skipped"] == 1
+    assert n["mean"] == pytest.approx(ref.mean(), abs=1e-3)
+    assert n["median"] == pytest.approx(np.median(ref), abs=1e-3)
+    assert n["in_95"] == pytest.approx(np.mean(ref <= -2.0 * math.log(0.05)), abs=1e-4)
+    f = src(m, "/localization/odom")["nees_position"]
+    assert f["count"] == t.size and f["skipped"] == 0
+    assert f["mean"] == pytest.approx(float(d @ np.linalg.solve(po, d)), abs=1e-3)
+    assert "NEES" in format_table(m)
+
+
+def test_pdr_odom_nees_turns_its_covariance_with_the_alignment(tmp_path: Path) -> None:
+    t, xy, yaw = walk(curved=True)
+    truth = write_bag(tmp_path / "in", truth_items(t, xy, yaw))
+    # pdr_odom is the map turned by -90 deg: map = R(+90) pdr
+    m_pdr = se2_matrix(0.0, 0.0, -math.pi / 2)
+    p_xy, p_yaw = se2_apply(m_pdr, xy, yaw)
+    d_map = np.array([0.0, 0.3])  # a constant error of 0.3 m north, in map
+    d_pdr = np.array([0.3, 0.0])  # the same error seen in pdr_odom
+    pc = np.diag([0.01, 0.25])  # pdr_odom: tight along x (= map's -y... north), loose along y
+    items = [
+        (
+            "/pdr/odom",
+            int(ti),
+            msgs.odometry(int(ti), "pdr_odom", "base_link", (*(pi + (d_pdr if j else 0)), 0.0),
+                          quat_from_yaw(float(ai)), _cov6(pc)),
+        )
+        for j, (ti, pi, ai) in enumerate(zip(t, p_xy, p_yaw))
+    ]
+    m = evaluate(write_bag(tmp_path / "out", items), truth)
+    s = src(m, "/pdr/odom")
+    al = s["alignment"]
+    assert al["rotation_deg"] == pytest.approx(90.0, abs=5.0)
+    # hand: the aligned track and the covariance turned by the reported rotation, R P R'
+    th = math.radians(al["rotation_deg"])
+    r = np.array([[math.cos(th), -math.sin(th)], [math.sin(th), math.cos(th)]])
+    est = (p_xy + d_pdr) @ r.T + np.asarray(al["translation_m"])
+    ref = _hand_nees((est - xy)[1:], np.repeat((r @ pc @ r.T)[None], t.size - 1, axis=0))
+    n = s["nees_position"]
+    assert n["median"] == pytest.approx(float(np.median(ref)), rel=0.01)
+    # without the turn the same errors would score far off (the covariance is anisotropic)
+    unturned = _hand_nees((est - xy)[1:], np.repeat(pc[None], t.size - 1, axis=0))
+    assert abs(np.median(unturned) - n["median"]) > 0.5 * n["median"]
+    assert np.linalg.norm(d_map) == pytest.approx(0.3)
+
+
+def test_fused_error_at_each_source_s_own_stamps(tmp_path: Path) -> None:
+    t, xy, yaw = walk(n=201)
+    truth = write_bag(tmp_path / "in", truth_items(t, xy, yaw))
+    # fused from sample 20 on, 0.1 m off east, 0.5 m at samples 100-109
+    off = np.zeros((t.size, 2))
+    off[:, 0] = 0.1
+    off[100:110, 0] = 0.5
+    j = np.arange(20, t.size)
+    items = odom_items("/localization/odom", t[j], xy[j] + off[j], yaw[j])
+    # plane fixes every 10 samples from sample 0, 0.2 m off north; the one at 100 is 0.4 m
+    k = np.arange(0, t.size, 10)
+    fe = np.full(k.size, 0.2)
+    fe[k == 100] = 0.4
+    items += fix_items(
+        "/plane_matcher/fix", t[k], xy[k] + np.stack([np.zeros(k.size), fe], axis=1), yaw[k]
+    )
+    m = evaluate(write_bag(tmp_path / "out", items), truth)
+    at = m["fused_at_source_stamps"]
+    assert at["fused"] == "/localization/odom"
+    c = at["sources"]["/plane_matcher/fix"]
+    used = k >= 20  # the fused output has no estimate before sample 20
+    assert c["stamps"] == k.size and c["count"] == used.sum() and c["fused_missing"] == 2
+    ferr = off[k[used], 0]
+    assert c["fused"]["rmse"] == pytest.approx(float(np.sqrt(np.mean(ferr**2))), abs=1e-4)
+    assert c["fused"]["max"] == pytest.approx(0.5, abs=1e-4)
+    assert c["source"]["rmse"] == pytest.approx(float(np.sqrt(np.mean(fe[used] ** 2))), abs=1e-4)
+    assert c["source"]["max"] == pytest.approx(0.4, abs=1e-4)
+    assert c["max_ratio"] == pytest.approx(0.5 / 0.4, abs=1e-3)
+    assert "at the 19 /plane_matcher/fix stamps" in format_table(m)

@@ -19,12 +19,15 @@ Figures are printed as measured, goals met or not; parameters are the packages' 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import io
 import json
 import math
 import os
 import sys
 import time
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -38,6 +41,10 @@ DATA = ROOT.parent / "shared" / "data"
 GOALS = {
     "ckpt_rmse_m": 0.15, "ckpt_max_m": 0.5, "loop_pct": 0.2, "steps_real_pct": 1.0,
     "heading_real_deg": 3.0,
+    # issue #13: mean position NEES within 0.5-2x of its dimension (2); the symmetric
+    # corridor's max error; the shared samples; marker fixes alone on an office
+    "nees_lo": 1.0, "nees_hi": 4.0, "sym_max_m": 1.0, "cs_rmse_m": 0.10, "cs_max_m": 0.30,
+    "cs_marker_m": 0.30, "os_rmse_m": 0.073, "markers_alone_m": 0.30,
 }
 CAMERA = ("/camera/image/compressed", "/camera/camera_info")
 IMU = ("/imu/data", "/imu/mag")
@@ -53,19 +60,74 @@ def _say(text: str) -> None:
 
 
 # =========================================================================== fusion
-def _simulate(scenario: str, seed: int, out: Path, images: bool) -> dict[str, Any]:
-    from indoorloc_core.sim import scenario as sim
+TUNING_SEEDS = (0, 1, 2)
+"""Seeds whose figures may be used to choose parameters (reported as such)."""
+HELDOUT_SEEDS = (10, 11, 12, 13, 14)
+"""Seeds never used to choose anything: the figures that measure generalization."""
+SCENARIOS = ("corridor_loop", "office", "corridor_symmetric")
+SAMPLES_DIR = ROOT.parent / "shared" / "samples"
+SAMPLES = ("corridor_short", "office_short")
+FUSED = "/localization/odom"
+FIX_SOURCES = {"plane": "/plane_matcher/fix", "marker": "/marker_locator/fix"}
+QUICK_DURATION_S = 120.0
+"""`--quick`: simulated recordings cut to this long (development only; not the figures)."""
 
-    tag = out / f"{scenario}_s{seed}{'' if images else '_noimg'}"
-    info = tag / "scenario.json"
-    if info.is_file():
-        return {"dir": tag, **json.loads(info.read_text())["summary"]}
-    _say(f"  simulating {scenario} seed {seed}{' with images' if images else ''} ...")
-    summary = sim.run(scenario, seed, tag, overwrite=True, images=images)
-    return {"dir": tag, **summary}
+
+@dataclass(frozen=True)
+class Subset:
+    """One input subset of `bench fusion`: which topics are taken away and how the run is
+    built (`graph`: the whole graph offline; `fusion`: pdr_fusion alone, with an optional
+    synthetic fix source)."""
+
+    key: str
+    label: str
+    kind: str  # "graph" | "fusion"
+    remove: tuple[str, ...]
+    note: str
+    expensive: bool
+    fix: tuple[tuple[str, Any], ...] = ()
+
+
+SUBSETS: tuple[Subset, ...] = (
+    Subset("all", "all inputs (graph)", "graph", (), "VIO, planes, IMU, magnetometer, images: "
+           "whatever plane_matcher and marker_locator publish", False),
+    Subset("vio_planes", "VIO + planes (graph)", "graph", (*CAMERA, *IMU), "no IMU, no images",
+           True),
+    Subset("no_vio", "IMU + images, no VIO (graph)", "graph", VIO, "markers + PDR", True),
+    Subset("imu_only", "IMU only, known start", "fusion", (*VIO, *CAMERA),
+           "one truth fix at the start (oracle start), then PDR alone", False,
+           (("only_first", True), ("start_s", 2.5), ("sigma_m", 0.05), ("yaw_sigma_deg", 1.0))),
+    Subset("synthetic", "VIO + IMU + synthetic fixes", "fusion", CAMERA,
+           "fixes = truth + 10 cm / 2 deg noise every 5 s (not the graph's)", False,
+           (("period_s", 5.0), ("sigma_m", 0.1), ("yaw_sigma_deg", 2.0))),
+)
+SUBSET_BY_KEY = {s.key: s for s in SUBSETS}
+
+
+def group_of(seed: int | None, tuning: Sequence[int], heldout: Sequence[int]) -> str:
+    """TUNING, HELD-OUT, SAMPLE (no seed: a recording made by another tool) or OTHER."""
+    if seed is None:
+        return "SAMPLE"
+    if seed in heldout:
+        return "HELD-OUT"
+    if seed in tuning:
+        return "TUNING"
+    return "OTHER"
+
+
+def node_params(node: str, map_dir: str | None = None) -> dict[str, Any]:
+    """The parameter values a node runs with: its declaration's defaults overlaid by its
+    config YAML, exactly as `./indoorloc offline` reads them (`cli._graph_params`), with the
+    rclpy shell's own parameters left out (as `graph.build_components` does)."""
+    from indoorloc_core.cli import _graph_params
+    from indoorloc_core.graph import SHELL_PARAMS
+
+    values = _graph_params(None, map_dir).get(node, {})
+    return {k: v for k, v in values.items() if k not in SHELL_PARAMS}
 
 
 def _graph(map_dir: Path, remove: Sequence[str]) -> list[Any]:
+    """The whole graph as `./indoorloc offline` builds it, minus the topics in `remove`."""
     from indoorloc_core.cli import _graph_params
     from indoorloc_core.graph import build_components
 
@@ -76,14 +138,15 @@ def _graph(map_dir: Path, remove: Sequence[str]) -> list[Any]:
 
 
 def _fusion_only(remove: Sequence[str], fix: dict[str, Any] | None) -> list[Any]:
+    """pdr_fusion alone, built like the offline runner builds it, plus an optional source
+    of synthetic fixes (truth + noise; a benchmark device, not a node)."""
     from indoorloc_core.cli import _graph_params
+    from indoorloc_core.graph import GRAPH, build_components
 
-    from .component import PdrFusionComponent
     from .synthetic import TruthFixSource
 
-    values = _graph_params(None, None).get("pdr_fusion", {})
-    values = {k: v for k, v in values.items() if k not in ("input_reliability", "input_depth")}
-    comp = PdrFusionComponent(values)
+    node = tuple(n for n in GRAPH if n.package == "pdr_fusion")
+    comp = build_components(_graph_params(None, None), nodes=node)[0]
     comp.inputs = {k: v for k, v in comp.inputs.items() if k not in remove}
     out: list[Any] = [comp]
     if fix is not None:
@@ -91,10 +154,19 @@ def _fusion_only(remove: Sequence[str], fix: dict[str, Any] | None) -> list[Any]
     return out
 
 
+def _components(sub: Subset, map_dir: Path, seed: int) -> list[Any]:
+    if sub.kind == "graph":
+        return _graph(map_dir, sub.remove)
+    fix = dict(sub.fix)
+    if fix and "only_first" not in fix:
+        fix["seed"] = seed
+    return _fusion_only(sub.remove, fix or None)
+
+
 def _loop_closure(metrics: dict[str, Any], path_m: float) -> float | None:
     """Error at the last checkpoint when it is the first one again (a closed loop), in %
     of the path length."""
-    ck = metrics["sources"].get("/localization/odom", {}).get("checkpoints", {})
+    ck = metrics["sources"].get(FUSED, {}).get("checkpoints", {})
     lst = ck.get("list") or []
     if len(lst) < 2 or path_m <= 0:
         return None
@@ -104,40 +176,143 @@ def _loop_closure(metrics: dict[str, Any], path_m: float) -> float | None:
     return 100.0 * b["error_m"] / path_m
 
 
-def _score(name: str, rec: dict[str, Any], comps: list[Any], out: Path, note: str
-           ) -> dict[str, Any]:
+def summarize_metrics(m: dict[str, Any]) -> dict[str, Any]:
+    """The bench's figures of one scored run (`evaluation.evaluate`'s metrics): per source
+    (plane fixes, marker fixes, the fused output) RMSE / max / mean position NEES, the fused
+    checkpoint errors, and the fused output against the best fix source (the one with the
+    lowest own RMSE) at that source's own stamps."""
+    srcs = m["sources"]
+    out: dict[str, Any] = {"sources": {}}
+    for name, topic in (*FIX_SOURCES.items(), ("fused", FUSED)):
+        s = srcs.get(topic)
+        if s is None:
+            continue
+        err = s["fix_error_m"] if s["kind"] == "fix" else s["position_error_m"]
+        if s["kind"] == "fix" and not s["fix_count"]:
+            continue
+        if err is None or err["rmse"] is None:
+            continue
+        nees = s.get("nees_position") or {}
+        out["sources"][name] = {
+            "topic": topic, "rmse_m": err["rmse"], "max_m": err["max"],
+            "count": s["fix_count"] if s["kind"] == "fix" else s["scored_samples"],
+            "nees_mean": nees.get("mean"), "nees_in95": nees.get("in_95"),
+        }
+    f = srcs.get(FUSED)
+    if f is None or not f["scored_samples"]:
+        out["status"] = "no /localization/odom (no accepted fix)"
+        return out
+    ck = f["checkpoints"]
+    out.update({
+        "status": "ok", "avail": f["availability"],
+        "rmse_m": f["position_error_m"]["rmse"], "p95_m": f["position_error_m"]["p95"],
+        "max_m": f["position_error_m"]["max"], "ckpt_rmse_m": ck["rmse_m"],
+        "ckpt_p95_m": ck["p95_m"], "ckpt_max_m": ck["max_m"],
+        "ckpt": f"{ck['count']}/{ck['total']}" if ck["total"] else None,
+        "heading_deg": f["heading_error_deg"]["rmse"],
+    })
+    at = (m.get("fused_at_source_stamps") or {}).get("sources") or {}
+    out["vs_source"] = {name: at[t] for name, t in FIX_SOURCES.items() if t in at}
+    fixes = [(v["rmse_m"], name) for name, v in out["sources"].items() if name != "fused"]
+    best = min(fixes)[1] if fixes else None
+    out["best_source"] = best
+    c = out["vs_source"].get(best) if best else None
+    out["rmse_ratio"] = c["rmse_ratio"] if c else None
+    out["max_ratio"] = c["max_ratio"] if c else None
+    return out
+
+
+def _score(sub: Subset, bag: Path, comps: list[Any], out: Path, path_m: float | None = None,
+           true_steps: int | None = None, walls: Path | None = None) -> dict[str, Any]:
     from indoorloc_core.evaluation import evaluate
+    from indoorloc_core.mapsrc import load_walls
     from indoorloc_core.offline import run_offline
 
-    bag = Path(rec["dir"]) / "input"
     t0 = time.perf_counter()
-    rep = run_offline(bag, out / "run", comps, overwrite=True)
-    m = evaluate(out / "run", bag)
-    src = m["sources"].get("/localization/odom")
-    steps = rep.outputs.get("/pdr/steps", 0)
-    fixes = {k: v for k, v in rep.outputs.items() if k.endswith("/fix")}
+    rep = run_offline(bag, out / "output", comps, overwrite=True)
+    m = evaluate(out / "output", bag, out / "eval",
+                 walls=load_walls(walls) if walls is not None else None)
     row: dict[str, Any] = {
-        "row": name, "note": note, "wall_s": round(time.perf_counter() - t0, 1),
-        "fixes": fixes, "steps": steps, "true_steps": rec.get("steps"),
+        "subset": sub.key, "row": sub.label, "note": sub.note,
+        "fixes": {k: v for k, v in rep.outputs.items() if k.endswith("/fix")},
+        "steps": rep.outputs.get("/pdr/steps", 0), "true_steps": true_steps,
+        **summarize_metrics(m),
     }
-    if src is None or not src["scored_samples"]:
-        row["status"] = "no /localization/odom (no accepted fix)"
-        return row
-    ck = src["checkpoints"]
-    row.update({
-        "status": "ok", "avail": src["availability"],
-        "rmse_m": src["position_error_m"]["rmse"], "p95_m": src["position_error_m"]["p95"],
-        "max_m": src["position_error_m"]["max"], "ckpt_rmse_m": ck["rmse_m"],
-        "ckpt_p95_m": ck["p95_m"], "ckpt_max_m": ck["max_m"],
-        "ckpt": f"{ck['count']}/{ck['total']}",
-        "loop_pct": _loop_closure(m, float(m["truth"]["path_length_m"])),
-        "heading_deg": src["heading_error_deg"]["rmse"],
-    })
-    for other in ("/plane_matcher/fix", "/marker_locator/fix"):
-        s = m["sources"].get(other)
-        if s is not None and s["fix_count"]:
-            row[other] = s["fix_error_m"]["rmse"] if s["fix_error_m"] else None
+    if path_m is None:
+        path_m = float(m["truth"]["path_length_m"])
+    row["loop_pct"] = _loop_closure(m, path_m) if row["status"] == "ok" else None
+    row["wall_s"] = round(time.perf_counter() - t0, 1)
     return row
+
+
+def _simulate(scenario: str, seed: int, out: Path, duration_s: float | None
+              ) -> dict[str, Any]:
+    from indoorloc_core.sim import scenario as sim
+
+    tag = out / (f"{scenario}_s{seed}" + ("" if duration_s is None else f"_{duration_s:.0f}s"))
+    info = tag / "scenario.json"
+    if info.is_file():
+        return {"dir": tag, **json.loads(info.read_text())["summary"]}
+    _say(f"  simulating {scenario} seed {seed} ...")
+    summary = sim.run(scenario, seed, tag, overwrite=True, images=True, duration_s=duration_s)
+    return {"dir": tag, **summary}
+
+
+def run_job(job: dict[str, Any]) -> list[dict[str, Any]]:
+    """One independent unit of `bench fusion` (a process of its own with --jobs): a
+    simulated recording (scenario, seed) with the subsets planned for it, or a shared
+    sample (map build + offline + eval, as the README does it)."""
+    out = Path(job["out"])
+    base = {"scenario": job["scenario"], "seed": job.get("seed"), "group": job["group"]}
+    if job["kind"] == "sample":
+        return [_run_sample(job, out, base)]
+    rec = _simulate(job["scenario"], job["seed"], out / "sim", job.get("duration_s"))
+    _say(f"{job['scenario']} seed {job['seed']} ({job['group']}): {rec['duration_s']:.0f} s, "
+         f"{rec['path_length_m']:.0f} m, {rec['checkpoints']} checkpoints, {rec['steps']} steps")
+    rows = []
+    for key in job["subsets"]:
+        sub = SUBSET_BY_KEY[key]
+        comps = _components(sub, Path(rec["dir"]), int(job["seed"]))
+        run_dir = out / "runs" / f"{job['scenario']}_s{job['seed']}" / sub.key
+        row = {**base, **_score(sub, Path(rec["dir"]) / "input", comps, run_dir,
+                                float(rec["path_length_m"]), rec.get("steps"))}
+        _say(f"  {job['scenario']} seed {job['seed']} {sub.label}: {_brief(row)} "
+             f"({row['wall_s']:.0f} s)")
+        rows.append(row)
+    return rows
+
+
+def _run_sample(job: dict[str, Any], out: Path, base: dict[str, Any]) -> dict[str, Any]:
+    from indoorloc_core.cli import build_parser, run_graph_offline
+
+    src = Path(job["path"])
+    run_dir = out / "runs" / job["scenario"]
+    map_dir = run_dir / "map"
+    t0 = time.perf_counter()
+    args = build_parser().parse_args(
+        ["map", "build", "--walls", str(src / "walls.csv"), "--markers",
+         str(src / "markers.csv"), "--out", str(map_dir), "--force"])
+    with contextlib.redirect_stdout(io.StringIO()):  # its report of the bundle
+        args.func(args)
+    run_graph_offline(src / "input", str(map_dir), run_dir / "output", None, True)
+    from indoorloc_core.evaluation import evaluate
+    from indoorloc_core.mapsrc import load_walls
+
+    m = evaluate(run_dir / "output", src / "input", run_dir / "eval",
+                 walls=load_walls(src / "walls.csv"))
+    row = {**base, "subset": "all", "row": "all inputs (graph)",
+           "note": "map build + offline + eval as the README runs them", **summarize_metrics(m)}
+    row["loop_pct"] = None
+    row["wall_s"] = round(time.perf_counter() - t0, 1)
+    _say(f"  sample {job['scenario']}: {_brief(row)} ({row['wall_s']:.0f} s)")
+    return row
+
+
+def _brief(r: dict[str, Any]) -> str:
+    if r["status"] != "ok":
+        return str(r["status"])
+    return (f"fused rmse {_fmt(r['rmse_m'])} max {_fmt(r['max_m'])}, checkpoints "
+            f"{_fmt(r['ckpt_rmse_m'])} / {_fmt(r['ckpt_max_m'])} m")
 
 
 def _fmt(v: Any, spec: str = ".3f") -> str:
@@ -148,87 +323,358 @@ def _fmt(v: Any, spec: str = ".3f") -> str:
     return str(v)
 
 
+def plan_jobs(args: argparse.Namespace, known: Sequence[str]) -> tuple[list[dict[str, Any]],
+                                                                      list[str]]:
+    """The jobs of a run and the notes that say what was left out."""
+    notes: list[str] = []
+    tuning = list(args.tuning_seeds)
+    heldout = list(args.heldout_seeds)
+    seeds = list(args.seeds) if args.seeds else [*tuning, *heldout]
+    subsets = list(args.subsets)
+    full_on = list(args.subset_seeds) if args.subset_seeds is not None else \
+        [s for s in (tuning[:1] + heldout[:1]) if s in seeds]
+    if args.quick:
+        seeds = (tuning[:1] + heldout[:1]) if not args.seeds else seeds[:2]
+        subsets = ["all"]
+        full_on = []
+        notes.append(f"--quick: seeds {seeds}, all inputs only, recordings cut to "
+                     f"{QUICK_DURATION_S:.0f} s: for development, not the figures")
+    jobs: list[dict[str, Any]] = []
+    for scenario in args.scenarios:
+        if scenario not in known:
+            notes.append(f"scenario {scenario}: not in this simulator (skipped; known: "
+                         f"{', '.join(known)})")
+            continue
+        for seed in seeds:
+            run = [k for k in subsets if not SUBSET_BY_KEY[k].expensive or seed in full_on]
+            jobs.append({"kind": "sim", "scenario": scenario, "seed": seed,
+                         "group": group_of(seed, tuning, heldout), "subsets": run,
+                         "out": str(args.out),
+                         "duration_s": QUICK_DURATION_S if args.quick else None})
+    dear = [SUBSET_BY_KEY[k].label for k in subsets if SUBSET_BY_KEY[k].expensive]
+    if dear:
+        notes.append(f"subsets {', '.join(dear)} run on seeds {full_on} only "
+                     "(--subset-seeds); the others on every seed")
+    if not args.no_samples:
+        for name in SAMPLES:
+            path = Path(args.samples) / name
+            if not (path / "input").exists():
+                notes.append(f"sample {name}: {path} not found (skipped)")
+                continue
+            jobs.append({"kind": "sample", "scenario": name, "path": str(path),
+                         "group": "SAMPLE", "out": str(args.out)})
+    return jobs, notes
+
+
 def cmd_fusion(args: argparse.Namespace) -> int:
+    from indoorloc_core.sim.scenario import SCENARIOS as KNOWN
+
+    if args.seed is not None:
+        args.seeds = [args.seed, *(args.seeds or [])]
+    for k in args.subsets:
+        if k not in SUBSET_BY_KEY:
+            raise PdrFusionError(f"--subsets {k}: unknown (known: {', '.join(SUBSET_BY_KEY)})")
+    if args.jobs < 1:
+        raise PdrFusionError(f"--jobs {args.jobs}: must be at least 1")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    args.out = str(out)
+    jobs, notes = plan_jobs(args, list(KNOWN))
+    t0 = time.perf_counter()
+    for n in notes:
+        _say(f"note: {n}")
+    _say(f"bench fusion: {len(jobs)} recordings, {args.jobs} in parallel; parameters: the "
+         "nodes' own (config/*.yaml over the declarations), the same for every recording")
     rows: list[dict[str, Any]] = []
-    for scenario in args.scenarios:
-        rec_img = _simulate(scenario, args.seed, out / "sim", images=True)
-        path_m = rec_img["path_length_m"]
-        _say(f"{scenario} seed {args.seed}: {rec_img['duration_s']:.0f} s, {path_m:.0f} m, "
-             f"{rec_img['checkpoints']} checkpoints, {rec_img['steps']} steps")
-        mdir = Path(rec_img["dir"])
-        plan = [
-            ("all inputs (graph)", _graph(mdir, ()), "VIO, planes, IMU, magnetometer, images: "
-             "whatever plane_matcher and marker_locator publish"),
-            ("VIO + planes (graph)", _graph(mdir, (*CAMERA, *IMU)), "no IMU, no images"),
-            ("IMU + images, no VIO (graph)", _graph(mdir, VIO), "markers + PDR"),
-            ("IMU only, known start", _fusion_only((*VIO, *CAMERA), {
-                "only_first": True, "start_s": 2.5, "sigma_m": 0.05, "yaw_sigma_deg": 1.0}),
-             "one truth fix at the start (oracle start), then PDR alone"),
-            ("VIO + IMU + synthetic fixes", _fusion_only(CAMERA, {
-                "period_s": 5.0, "sigma_m": 0.1, "yaw_sigma_deg": 2.0, "seed": args.seed}),
-             "fixes = truth + 10 cm / 2 deg noise every 5 s (not the graph's)"),
-        ]
-        for name, comps, note in plan:
-            _say(f"  running: {name} ...")
-            row = _score(name, rec_img, comps, out / scenario / name.split(" (")[0].replace(
-                " ", "_").replace(",", ""), note)
-            row["scenario"] = scenario
-            rows.append(row)
-    _print_fusion(rows)
-    (out / "fusion.json").write_text(json.dumps(rows, indent=2, default=str) + "\n")
-    _say(f"bench fusion: wrote {out / 'fusion.json'}")
+    if args.jobs > 1 and len(jobs) > 1:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        ctx = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(max_workers=args.jobs, mp_context=ctx) as pool:
+            for part in pool.map(run_job, jobs):
+                rows.extend(part)
+    else:
+        for job in jobs:
+            rows.extend(run_job(job))
+    summary = summarize(rows, notes)
+    summary["wall_s"] = round(time.perf_counter() - t0, 1)
+    summary["options"] = {"scenarios": list(args.scenarios), "seeds": args.seeds,
+                          "tuning_seeds": list(args.tuning_seeds),
+                          "heldout_seeds": list(args.heldout_seeds), "quick": args.quick,
+                          "subsets": list(args.subsets), "jobs": args.jobs}
+    print_fusion(summary)
+    path = Path(args.json) if args.json else out / "summary.json"
+    path.write_text(json.dumps(summary, indent=2, default=str) + "\n")
+    _say(f"bench fusion: {summary['wall_s']:.0f} s wall; wrote {path}")
     return 0
 
 
-def _print_fusion(rows: list[dict[str, Any]]) -> None:
-    head = (f"{'scenario':<14} {'inputs':<30} {'avail':>6} {'rmse':>6} {'ck_rmse':>7} "
-            f"{'ck_p95':>6} {'ck_max':>6} {'loop%':>6} {'hdg':>5} {'steps':>10}")
+# --------------------------------------------------------------------------- aggregation
+#: figures aggregated per scenario and group: key -> how the worst seed is picked
+AGG_KEYS: dict[str, str] = {
+    "ckpt_rmse_m": "max", "ckpt_max_m": "max", "rmse_m": "max", "max_m": "max",
+    "plane_rmse_m": "max", "plane_max_m": "max", "plane_nees": "nees",
+    "marker_rmse_m": "max", "marker_max_m": "max", "marker_nees": "nees",
+    "fused_nees": "nees", "rmse_ratio": "max", "max_ratio": "max",
+}
+
+
+def flat(r: dict[str, Any]) -> dict[str, Any]:
+    """The aggregated figures of one all-inputs row as a flat mapping."""
+    f = {k: r.get(k) for k in ("ckpt_rmse_m", "ckpt_max_m", "rmse_m", "max_m", "rmse_ratio",
+                               "max_ratio")}
+    for name in ("plane", "marker", "fused"):
+        s = r.get("sources", {}).get(name) or {}
+        if name != "fused":
+            f[f"{name}_rmse_m"] = s.get("rmse_m")
+            f[f"{name}_max_m"] = s.get("max_m")
+        f[f"{name}_nees"] = s.get("nees_mean")
+    return f
+
+
+def _worst(values: list[float], how: str) -> float:
+    if how == "nees":  # farthest from the right value (2) by ratio, either way
+        return max(values, key=lambda v: abs(math.log(max(v, 1e-12) / 2.0)))
+    return max(values)
+
+
+def aggregate(rows: Sequence[dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """Per `scenario|group` over the all-inputs rows: the mean and the worst seed of each
+    figure of `AGG_KEYS` (None where no seed has it), the seeds and the failed runs."""
+    out: dict[str, dict[str, Any]] = {}
+    groups: dict[str, list[dict[str, Any]]] = {}
+    for r in rows:
+        if r["subset"] == "all":
+            groups.setdefault(f"{r['scenario']}|{r['group']}", []).append(r)
+    for key, rs in groups.items():
+        ok = [flat(r) for r in rs if r["status"] == "ok"]
+        mean: dict[str, float | None] = {}
+        worst: dict[str, float | None] = {}
+        for k, how in AGG_KEYS.items():
+            vals = [float(f[k]) for f in ok if f.get(k) is not None]
+            mean[k] = float(np.mean(vals)) if vals else None
+            worst[k] = _worst(vals, how) if vals else None
+        out[key] = {"seeds": [r["seed"] for r in rs], "failed": [r["seed"] for r in rs
+                                                                 if r["status"] != "ok"],
+                    "mean": mean, "worst": worst}
+    return out
+
+
+def _check(name: str, group: str, rows: Sequence[dict[str, Any]],
+           test: Any) -> dict[str, Any]:
+    """One goal over `rows`: PASS when `test(row)` holds on every row (None: not measurable
+    on that row, reported as n/a); a row without a fused output fails."""
+    fails, na = [], []
+    for r in rows:
+        tag = r["scenario"] if r["seed"] is None else f"{r['scenario']} s{r['seed']}"
+        v = test(r) if r["status"] == "ok" else False
+        if v is None:
+            na.append(tag)
+        elif not v:
+            fails.append(tag)
+    if not rows or len(na) == len(rows):
+        verdict = "n/a"
+    else:
+        verdict = "FAIL" if fails else "PASS"
+    return {"goal": name, "group": group, "verdict": verdict, "rows": len(rows),
+            "failed": fails, "not_measured": na}
+
+
+def _le(v: Any, bound: float) -> bool | None:
+    return None if v is None else bool(v <= bound)
+
+
+def _nees_ok(r: dict[str, Any]) -> bool | None:
+    vals = [s["nees_mean"] for s in r.get("sources", {}).values() if s.get("nees_mean")
+            is not None]
+    if not vals:
+        return None
+    return all(GOALS["nees_lo"] <= v <= GOALS["nees_hi"] for v in vals)
+
+
+def _never_worse(r: dict[str, Any]) -> bool | None:
+    if r.get("rmse_ratio") is None or r.get("max_ratio") is None:
+        return None
+    return bool(r["rmse_ratio"] <= 1.0 and r["max_ratio"] <= 1.0)
+
+
+def verdicts(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The issue's goals, each as PASS / FAIL / n/a, per group (TUNING reported apart)."""
+    allin = [r for r in rows if r["subset"] == "all"]
+    out: list[dict[str, Any]] = []
+    for group in ("HELD-OUT", "TUNING", "OTHER"):
+        g = [r for r in allin if r["group"] == group]
+        if not g:
+            continue
+        cor = [r for r in g if r["scenario"] == "corridor_loop"]
+        if cor:
+            out.append(_check(
+                f"corridor_loop fused checkpoint RMSE <= {GOALS['ckpt_rmse_m']} m and max <= "
+                f"{GOALS['ckpt_max_m']} m on every seed", group, cor,
+                lambda r: None if r["ckpt_rmse_m"] is None else
+                r["ckpt_rmse_m"] <= GOALS["ckpt_rmse_m"] and r["ckpt_max_m"] <= GOALS[
+                    "ckpt_max_m"]))
+        out.append(_check("fused never worse than the best single source (RMSE and max at "
+                          "its stamps)", group, g, _never_worse))
+        out.append(_check(f"mean position NEES of every source within {GOALS['nees_lo']:g}-"
+                          f"{GOALS['nees_hi']:g}", group, g, _nees_ok))
+        sym = [r for r in g if r["scenario"] == "corridor_symmetric"]
+        if sym:
+            out.append(_check(f"corridor_symmetric fused max error <= {GOALS['sym_max_m']} m",
+                              group, sym, lambda r: _le(r["max_m"], GOALS["sym_max_m"])))
+        nov = [r for r in rows if r["group"] == group and r["subset"] == "no_vio"
+               and r["scenario"] == "office"]
+        if nov:
+            out.append(_check(f"office, IMU + images without VIO: marker fixes RMSE <= "
+                              f"{GOALS['markers_alone_m']} m", group, nov,
+                              lambda r: _le((r["sources"].get("marker") or {}).get("rmse_m"),
+                                            GOALS["markers_alone_m"])))
+    smp = [r for r in allin if r["group"] == "SAMPLE"]
+    if smp:
+        out.append(_check("fused never worse than the best single source", "SAMPLE", smp,
+                          _never_worse))
+        out.append(_check(f"mean position NEES of every source within {GOALS['nees_lo']:g}-"
+                          f"{GOALS['nees_hi']:g}", "SAMPLE", smp, _nees_ok))
+    cs = [r for r in smp if r["scenario"] == "corridor_short"]
+    if cs:
+        out.append(_check(
+            f"corridor_short fused RMSE <= {GOALS['cs_rmse_m']} m, max <= {GOALS['cs_max_m']} m, "
+            f"marker fixes RMSE <= {GOALS['cs_marker_m']} m", "SAMPLE", cs,
+            lambda r: r["rmse_m"] <= GOALS["cs_rmse_m"] and r["max_m"] <= GOALS["cs_max_m"]
+            and (_le((r["sources"].get("marker") or {}).get("rmse_m"), GOALS["cs_marker_m"])
+                 is True)))
+    osh = [r for r in smp if r["scenario"] == "office_short"]
+    if osh:
+        out.append(_check(f"office_short fused RMSE <= {GOALS['os_rmse_m']} m", "SAMPLE", osh,
+                          lambda r: _le(r["rmse_m"], GOALS["os_rmse_m"])))
+    return out
+
+
+def summarize(rows: list[dict[str, Any]], notes: list[str]) -> dict[str, Any]:
+    order = {"TUNING": 0, "HELD-OUT": 1, "OTHER": 2, "SAMPLE": 3}
+    rows = sorted(rows, key=lambda r: (order.get(r["group"], 9), r["scenario"],
+                                       -1 if r["seed"] is None else r["seed"],
+                                       list(SUBSET_BY_KEY).index(r["subset"])))
+    return {"rows": rows, "aggregate": aggregate(rows), "verdicts": verdicts(rows),
+            "notes": notes, "goals": GOALS}
+
+
+# --------------------------------------------------------------------------- printing
+def _src_cell(r: dict[str, Any], name: str) -> str:
+    s = r.get("sources", {}).get(name)
+    if not s:
+        return f"{'-':>19}"
+    return f"{_fmt(s['rmse_m'])}/{_fmt(s['max_m'])}/{_fmt(s.get('nees_mean'), '.1f'):>5}"
+
+
+def _agg_cell(a: dict[str, Any], name: str) -> str:
+    if name == "fused":
+        return (f"{_fmt(a['rmse_m'])}/{_fmt(a['max_m'])}/"
+                f"{_fmt(a['fused_nees'], '.1f'):>5}")
+    return (f"{_fmt(a[f'{name}_rmse_m'])}/{_fmt(a[f'{name}_max_m'])}/"
+            f"{_fmt(a[f'{name}_nees'], '.1f'):>5}")
+
+
+def print_fusion(summary: dict[str, Any]) -> None:
+    rows = summary["rows"]
+    allin = [r for r in rows if r["subset"] == "all"]
+    head = (f"{'scenario':<18} {'group':<8} {'seed':>5} {'ck_rmse':>7} {'ck_max':>6}  "
+            f"{'plane rmse/max/NEES':>19}  {'marker rmse/max/NEES':>19}  "
+            f"{'fused rmse/max/NEES':>19}  {'best':>6} {'r_rmse':>6} {'r_max':>6}")
     _say("")
-    _say("checkpoint errors of /localization/odom (m), loop closure (% of path), heading "
-         "RMSE (deg), steps (detected/true)")
+    _say("all inputs, per recording: fused checkpoint RMSE / max (m); per source RMSE / max "
+         "(m, fixes at their own stamps, the fused output at every truth stamp) / mean "
+         "position NEES (dimension 2: 2 is right); best = the fix source with the lowest "
+         "RMSE; r_rmse / r_max = fused at that source's stamps / that source (<= 1: not worse)")
+    _say(head)
+    _say("-" * len(head))
+    for r in allin:
+        seed = "-" if r["seed"] is None else str(r["seed"])
+        if r["status"] != "ok":
+            _say(f"{r['scenario']:<18} {r['group']:<8} {seed:>5} {r['status']}")
+            continue
+        _say(f"{r['scenario']:<18} {r['group']:<8} {seed:>5} {_fmt(r['ckpt_rmse_m']):>7} "
+             f"{_fmt(r['ckpt_max_m']):>6}  {_src_cell(r, 'plane')}  {_src_cell(r, 'marker')}  "
+             f"{_src_cell(r, 'fused')}  {_fmt(r['best_source']):>6} "
+             f"{_fmt(r['rmse_ratio'], '.2f'):>6} {_fmt(r['max_ratio'], '.2f'):>6}")
+    _say("")
+    _say("per scenario and group: mean and worst seed (worst: the largest error or ratio; for "
+         "NEES the value farthest from 2 by ratio); TUNING = seeds whose figures may be used "
+         "to choose parameters, HELD-OUT = seeds never used for that")
+    _say(head.replace(" seed", "  agg"))
+    _say("-" * len(head))
+    for key, a in summary["aggregate"].items():
+        scenario, group = key.split("|")
+        for kind in ("mean", "worst"):
+            v = a[kind]
+            _say(f"{scenario:<18} {group:<8} {kind:>5} {_fmt(v['ckpt_rmse_m']):>7} "
+                 f"{_fmt(v['ckpt_max_m']):>6}  {_agg_cell(v, 'plane')}  "
+                 f"{_agg_cell(v, 'marker')}  {_agg_cell(v, 'fused')}  {'':>6} "
+                 f"{_fmt(v['rmse_ratio'], '.2f'):>6} {_fmt(v['max_ratio'], '.2f'):>6}")
+        if a["failed"]:
+            _say(f"{'':<18} {group:<8} seeds without a fused output: {a['failed']}")
+    others = [r for r in rows if r["subset"] != "all"]
+    if others:
+        _print_subsets(others)
+    _say("")
+    _say("goals (issue #13); TUNING verdicts are on the seeds used to choose parameters:")
+    for v in summary["verdicts"]:
+        extra = ""
+        if v["failed"]:
+            extra = f" (failed: {', '.join(v['failed'])})"
+        elif v["not_measured"] and v["verdict"] != "n/a":
+            extra = f" (not measurable: {', '.join(v['not_measured'])})"
+        _say(f"  {v['verdict']:<4} [{v['group']}] {v['goal']}{extra}")
+    for n in summary["notes"]:
+        _say(f"  note: {n}")
+
+
+def _print_subsets(rows: list[dict[str, Any]]) -> None:
+    head = (f"{'scenario':<14} {'seed':>4} {'inputs':<30} {'avail':>6} {'rmse':>6} "
+            f"{'ck_rmse':>7} {'ck_p95':>6} {'ck_max':>6} {'loop%':>6} {'hdg':>5} {'steps':>10}")
+    _say("")
+    _say("input subsets: checkpoint errors of /localization/odom (m), loop closure (% of "
+         "path), heading RMSE (deg), steps (detected/true)")
     _say(head)
     _say("-" * len(head))
     for r in rows:
         steps = f"{r['steps']}/{r['true_steps']}" if r.get("steps") else "-"
         if r["status"] != "ok":
-            _say(f"{r['scenario']:<14} {r['row']:<30} {r['status']}   steps {steps}")
+            _say(f"{r['scenario']:<14} {r['seed']:>4} {r['row']:<30} {r['status']}   "
+                 f"steps {steps}")
             continue
-        _say(f"{r['scenario']:<14} {r['row']:<30} {100 * r['avail']:5.1f}% {_fmt(r['rmse_m']):>6} "
-             f"{_fmt(r['ckpt_rmse_m']):>7} {_fmt(r['ckpt_p95_m']):>6} {_fmt(r['ckpt_max_m']):>6} "
-             f"{_fmt(r['loop_pct'], '.2f'):>6} {_fmt(r['heading_deg'], '.2f'):>5} {steps:>10}")
-    _say("")
+        _say(f"{r['scenario']:<14} {r['seed']:>4} {r['row']:<30} {100 * r['avail']:5.1f}% "
+             f"{_fmt(r['rmse_m']):>6} {_fmt(r['ckpt_rmse_m']):>7} {_fmt(r['ckpt_p95_m']):>6} "
+             f"{_fmt(r['ckpt_max_m']):>6} {_fmt(r['loop_pct'], '.2f'):>6} "
+             f"{_fmt(r['heading_deg'], '.2f'):>5} {steps:>10}")
     for r in rows:
         fx = ", ".join(f"{k} {n}" for k, n in r.get("fixes", {}).items()) or "none"
-        own = ", ".join(f"{k} rmse {v:.3f} m" for k, v in r.items()
-                        if k.endswith("/fix") and isinstance(v, float))
-        _say(f"  {r['scenario']} / {r['row']}: {r['note']}; fixes: {fx}"
+        own = ", ".join(f"{s['topic']} rmse {s['rmse_m']:.3f} m" for k, s in
+                        r.get("sources", {}).items() if k != "fused")
+        _say(f"  {r['scenario']} s{r['seed']} / {r['row']}: {r['note']}; fixes: {fx}"
              + (f" ({own})" if own else ""))
-    _say(f"  goals (corridor, all inputs): checkpoint RMSE <= {GOALS['ckpt_rmse_m']} m, no "
-         f"checkpoint > {GOALS['ckpt_max_m']} m, loop closure <= {GOALS['loop_pct']} %")
-    for r in rows:
-        if r["status"] == "ok" and r["row"].startswith("all inputs") \
-                and r["scenario"].startswith("corridor"):
-            met = (r["ckpt_rmse_m"] <= GOALS["ckpt_rmse_m"], r["ckpt_max_m"] <= GOALS["ckpt_max_m"],
-                   r["loop_pct"] is not None and r["loop_pct"] <= GOALS["loop_pct"])
-            _say("  corridor all inputs: " + ", ".join(
-                f"{k} {'met' if ok else 'NOT met'}"
-                for k, ok in zip(("RMSE", "max", "loop closure"), met)))
-    if all(not r.get("fixes") for r in rows if r["row"].startswith("all inputs")):
-        _say("  note: plane_matcher / marker_locator published no fixes: the 'all inputs' "
-             "rows can only use what the graph produces")
 
 
 # =========================================================================== real data
+def node_pdr_config(**overrides: Any) -> Any:
+    """The dead reckoning's configuration as the node runs it (its declaration and
+    config/pdr_fusion.yaml, through `component.build_configs`), with `overrides` of node
+    parameters (e.g. `walk_axis="y"` for a phone held for texting)."""
+    from .component import build_configs
+
+    return build_configs({**node_params("pdr_fusion"), **overrides})[0]
+
+
 def _oxford(root: Path) -> list[dict[str, Any]]:
-    from .pdr import PdrConfig, PdrEngine
+    from .pdr import PdrEngine
     from .realdata import oxford_stats, oxford_traces
 
     stats = oxford_stats(root)
     rows = []
+    cfg = node_pdr_config()
     for tr in oxford_traces(root):
-        eng = PdrEngine(PdrConfig())
+        eng = PdrEngine(cfg)
         for t, a in zip(tr.t_ns.tolist(), tr.accel.tolist()):
             eng.imu(int(t), (a[0], a[1], a[2]), None)
         truth = int(tr.step_ns.size)
@@ -239,13 +685,13 @@ def _oxford(root: Path) -> list[dict[str, Any]]:
 
 
 def _tyrex(root: Path, name: str) -> dict[str, Any]:
-    from .heading import HeadingConfig
-    from .pdr import PdrConfig, PdrEngine
+    from .pdr import PdrEngine
     from .realdata import axis_heading, heading_rmse_deg, quat_to_rotmats, tyrex_walk
 
     w = tyrex_walk(root, name)
     decl = math.radians(TYREX_DECLINATION_DEG)
-    eng = PdrEngine(PdrConfig(walk_axis="y", heading=HeadingConfig()))
+    cfg = node_pdr_config(walk_axis="y")
+    eng = PdrEngine(cfg)
     # merge the three streams in time order; the IMU sample is the gyro's with the
     # latest accelerometer sample (Android delivers them separately)
     ev = sorted([(t, 0, i) for i, t in enumerate(w.accel[:, 0])]
@@ -278,7 +724,7 @@ def _tyrex(root: Path, name: str) -> dict[str, Any]:
     from .gravity import GravityEstimator
     from .heading import azimuth_rate
 
-    grav = GravityEstimator()
+    grav = GravityEstimator(cfg.gravity)
     psi = None
     tg, eg = [], []
     prev = None
@@ -360,14 +806,39 @@ def cmd_pdr_real(args: argparse.Namespace) -> int:
 # =========================================================================== CLI
 def add_bench_fusion(sub: Any, name: str = "fusion") -> None:
     """Register `./indoorloc bench fusion`."""
-    sp = sub.add_parser(name, help="pdr_fusion on simulated recordings: /localization/odom "
-                        "with all inputs and with subsets, loop closure, step count "
-                        "(docs/pdr_fusion.md)")
-    sp.add_argument("--scenarios", nargs="+", default=["corridor_loop", "office"],
-                    help="simulator scenarios (default: corridor_loop office)")
-    sp.add_argument("--seed", type=int, default=0, help="simulator seed (default 0)")
+    sp = sub.add_parser(name, help="pdr_fusion over held-out and tuning seeds and the shared "
+                        "samples: per source RMSE / max / NEES, fused vs the best source, "
+                        "mean and worst seed (docs/pdr_fusion.md)")
+    sp.add_argument("--scenarios", nargs="+", default=list(SCENARIOS),
+                    help="simulator scenarios (default: " + " ".join(SCENARIOS)
+                    + "; one this simulator does not have is skipped with a note)")
+    sp.add_argument("--seeds", type=int, nargs="+",
+                    help="run only these seeds (default: the tuning and the held-out seeds)")
+    sp.add_argument("--seed", type=int, help=argparse.SUPPRESS)  # the old single-seed form
+    sp.add_argument("--tuning-seeds", type=int, nargs="+", default=list(TUNING_SEEDS),
+                    help="seeds whose figures may be used to choose parameters, reported "
+                    "as TUNING (default 0 1 2)")
+    sp.add_argument("--heldout-seeds", type=int, nargs="+", default=list(HELDOUT_SEEDS),
+                    help="seeds never used to choose anything, reported as HELD-OUT "
+                    "(default 10 11 12 13 14)")
+    sp.add_argument("--subsets", nargs="+", default=[s.key for s in SUBSETS],
+                    help="input subsets (default all: " + ", ".join(
+                        f"{s.key} = {s.label}" for s in SUBSETS) + ")")
+    sp.add_argument("--subset-seeds", type=int, nargs="*",
+                    help="seeds on which the expensive subsets (vio_planes, no_vio) run "
+                    "(default: the first tuning and the first held-out seed)")
+    sp.add_argument("--samples", default=str(SAMPLES_DIR),
+                    help="folder of the shared samples corridor_short, office_short "
+                    "(default ../shared/samples; a missing one is skipped with a note)")
+    sp.add_argument("--no-samples", action="store_true", help="leave the shared samples out")
+    sp.add_argument("--jobs", type=int, default=1,
+                    help="recordings run in parallel processes (default 1)")
+    sp.add_argument("--quick", action="store_true",
+                    help="development: one tuning and one held-out seed, all inputs only, "
+                    f"recordings cut to {QUICK_DURATION_S:.0f} s")
     sp.add_argument("--out", default=str(ROOT / "results" / "bench_fusion"),
                     help="results folder (simulated recordings are kept there and reused)")
+    sp.add_argument("--json", help="summary JSON (default OUT/summary.json)")
     sp.set_defaults(func=cmd_fusion)
 
 
