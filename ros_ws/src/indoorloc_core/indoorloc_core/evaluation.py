@@ -13,6 +13,9 @@ alignments and the raw-VIO baseline are in ``docs/evaluation.md``; in short:
 * ``/pdr/odom`` (frame ``pdr_odom``) is aligned to the truth at its start (``aligned:
   "start"``); ``raw VIO`` is ``/vio/odom`` anchored to the truth at its first pose (an oracle
   start); ``*/map_to_odom`` is scored as "VIO corrected by this transform";
+* a topic that carries a covariance gets its position NEES (e' P^-1 e with the message's
+  own x-y covariance, at its own stamps), and the fused output is also scored at each fix
+  source's own stamps, beside that source (``fused_at_source_stamps``);
 * every file is written under a temporary name and renamed into place.
 """
 

@@ -228,7 +228,7 @@ def _score(sub: Subset, bag: Path, comps: list[Any], out: Path, path_m: float | 
     from indoorloc_core.mapsrc import load_walls
     from indoorloc_core.offline import run_offline
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     rep = run_offline(bag, out / "output", comps, overwrite=True)
     m = evaluate(out / "output", bag, out / "eval",
                  walls=load_walls(walls) if walls is not None else None)
@@ -242,6 +242,7 @@ def _score(sub: Subset, bag: Path, comps: list[Any], out: Path, path_m: float | 
         path_m = float(m["truth"]["path_length_m"])
     row["loop_pct"] = _loop_closure(m, path_m) if row["status"] == "ok" else None
     row["wall_s"] = round(time.perf_counter() - t0, 1)
+    row["cpu_s"] = round(time.process_time() - c0, 1)
     return row
 
 
@@ -252,9 +253,12 @@ def _simulate(scenario: str, seed: int, out: Path, duration_s: float | None
     tag = out / (f"{scenario}_s{seed}" + ("" if duration_s is None else f"_{duration_s:.0f}s"))
     info = tag / "scenario.json"
     if info.is_file():
+        _say(f"  {scenario} seed {seed}: reusing {tag} (delete it after a simulator change)")
         return {"dir": tag, **json.loads(info.read_text())["summary"]}
     _say(f"  simulating {scenario} seed {seed} ...")
+    c0 = time.process_time()
     summary = sim.run(scenario, seed, tag, overwrite=True, images=True, duration_s=duration_s)
+    _say(f"  simulated {scenario} seed {seed} ({time.process_time() - c0:.0f} s CPU)")
     return {"dir": tag, **summary}
 
 
@@ -277,7 +281,7 @@ def run_job(job: dict[str, Any]) -> list[dict[str, Any]]:
         row = {**base, **_score(sub, Path(rec["dir"]) / "input", comps, run_dir,
                                 float(rec["path_length_m"]), rec.get("steps"))}
         _say(f"  {job['scenario']} seed {job['seed']} {sub.label}: {_brief(row)} "
-             f"({row['wall_s']:.0f} s)")
+             f"({row['wall_s']:.0f} s, {row['cpu_s']:.0f} s CPU)")
         rows.append(row)
     return rows
 
@@ -288,7 +292,7 @@ def _run_sample(job: dict[str, Any], out: Path, base: dict[str, Any]) -> dict[st
     src = Path(job["path"])
     run_dir = out / "runs" / job["scenario"]
     map_dir = run_dir / "map"
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     args = build_parser().parse_args(
         ["map", "build", "--walls", str(src / "walls.csv"), "--markers",
          str(src / "markers.csv"), "--out", str(map_dir), "--force"])
@@ -304,7 +308,9 @@ def _run_sample(job: dict[str, Any], out: Path, base: dict[str, Any]) -> dict[st
            "note": "map build + offline + eval as the README runs them", **summarize_metrics(m)}
     row["loop_pct"] = None
     row["wall_s"] = round(time.perf_counter() - t0, 1)
-    _say(f"  sample {job['scenario']}: {_brief(row)} ({row['wall_s']:.0f} s)")
+    row["cpu_s"] = round(time.process_time() - c0, 1)
+    _say(f"  sample {job['scenario']}: {_brief(row)} ({row['wall_s']:.0f} s, "
+         f"{row['cpu_s']:.0f} s CPU)")
     return row
 
 
