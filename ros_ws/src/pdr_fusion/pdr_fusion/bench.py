@@ -246,18 +246,22 @@ def _score(sub: Subset, bag: Path, comps: list[Any], out: Path, path_m: float | 
     return row
 
 
-def _simulate(scenario: str, seed: int, out: Path, duration_s: float | None
-              ) -> dict[str, Any]:
+def _simulate(scenario: str, seed: int, out: Path, duration_s: float | None,
+              nominal: bool = False) -> dict[str, Any]:
+    """The recording of (scenario, seed) with images, with the sensor figures drawn per seed
+    as `./indoorloc sim` draws them (`nominal`: the fixed figures, `sim --nominal`)."""
     from indoorloc_core.sim import scenario as sim
 
-    tag = out / (f"{scenario}_s{seed}" + ("" if duration_s is None else f"_{duration_s:.0f}s"))
+    tag = out / (f"{scenario}_s{seed}" + ("" if duration_s is None else f"_{duration_s:.0f}s")
+                 + ("_nominal" if nominal else ""))
     info = tag / "scenario.json"
     if info.is_file():
         _say(f"  {scenario} seed {seed}: reusing {tag} (delete it after a simulator change)")
         return {"dir": tag, **json.loads(info.read_text())["summary"]}
     _say(f"  simulating {scenario} seed {seed} ...")
     c0 = time.process_time()
-    summary = sim.run(scenario, seed, tag, overwrite=True, images=True, duration_s=duration_s)
+    summary = sim.run(scenario, seed, tag, overwrite=True, images=True, duration_s=duration_s,
+                      sensor_draws=not nominal)
     _say(f"  simulated {scenario} seed {seed} ({time.process_time() - c0:.0f} s CPU)")
     return {"dir": tag, **summary}
 
@@ -270,7 +274,8 @@ def run_job(job: dict[str, Any]) -> list[dict[str, Any]]:
     base = {"scenario": job["scenario"], "seed": job.get("seed"), "group": job["group"]}
     if job["kind"] == "sample":
         return [_run_sample(job, out, base)]
-    rec = _simulate(job["scenario"], job["seed"], out / "sim", job.get("duration_s"))
+    rec = _simulate(job["scenario"], job["seed"], out / "sim", job.get("duration_s"),
+                    bool(job.get("nominal")))
     _say(f"{job['scenario']} seed {job['seed']} ({job['group']}): {rec['duration_s']:.0f} s, "
          f"{rec['path_length_m']:.0f} m, {rec['checkpoints']} checkpoints, {rec['steps']} steps")
     rows = []
@@ -355,8 +360,10 @@ def plan_jobs(args: argparse.Namespace, known: Sequence[str]) -> tuple[list[dict
             run = [k for k in subsets if not SUBSET_BY_KEY[k].expensive or seed in full_on]
             jobs.append({"kind": "sim", "scenario": scenario, "seed": seed,
                          "group": group_of(seed, tuning, heldout), "subsets": run,
-                         "out": str(args.out),
+                         "out": str(args.out), "nominal": bool(args.nominal),
                          "duration_s": QUICK_DURATION_S if args.quick else None})
+    if args.nominal:
+        notes.append("--nominal: the simulator's fixed sensor figures, not drawn per seed")
     dear = [SUBSET_BY_KEY[k].label for k in subsets if SUBSET_BY_KEY[k].expensive]
     if dear:
         notes.append(f"subsets {', '.join(dear)} run on seeds {full_on} only "
@@ -408,7 +415,8 @@ def cmd_fusion(args: argparse.Namespace) -> int:
     summary["options"] = {"scenarios": list(args.scenarios), "seeds": args.seeds,
                           "tuning_seeds": list(args.tuning_seeds),
                           "heldout_seeds": list(args.heldout_seeds), "quick": args.quick,
-                          "subsets": list(args.subsets), "jobs": args.jobs}
+                          "subsets": list(args.subsets), "jobs": args.jobs,
+                          "nominal": args.nominal}
     print_fusion(summary)
     path = Path(args.json) if args.json else out / "summary.json"
     path.write_text(json.dumps(summary, indent=2, default=str) + "\n")
@@ -837,6 +845,9 @@ def add_bench_fusion(sub: Any, name: str = "fusion") -> None:
                     help="folder of the shared samples corridor_short, office_short "
                     "(default ../shared/samples; a missing one is skipped with a note)")
     sp.add_argument("--no-samples", action="store_true", help="leave the shared samples out")
+    sp.add_argument("--nominal", action="store_true",
+                    help="simulate with the fixed sensor figures (sim --nominal) instead of "
+                    "the per-seed draws")
     sp.add_argument("--jobs", type=int, default=1,
                     help="recordings run in parallel processes (default 1)")
     sp.add_argument("--quick", action="store_true",

@@ -153,7 +153,7 @@ def _args(**kw: Any) -> argparse.Namespace:
     base = {"tuning_seeds": [0, 1, 2], "heldout_seeds": [10, 11, 12, 13, 14], "seeds": None,
             "subsets": [s.key for s in bench.SUBSETS], "subset_seeds": None, "quick": False,
             "scenarios": ["corridor_loop", "nowhere"], "out": "/tmp/x", "no_samples": False,
-            "samples": "/nonexistent"}
+            "samples": "/nonexistent", "nominal": False}
     return argparse.Namespace(**{**base, **kw})
 
 
