@@ -499,9 +499,9 @@ def _le(v: Any, bound: float) -> bool | None:
     return None if v is None else bool(v <= bound)
 
 
-def _nees_ok(r: dict[str, Any]) -> bool | None:
-    vals = [s["nees_mean"] for s in r.get("sources", {}).values() if s.get("nees_mean")
-            is not None]
+def _nees_ok(r: dict[str, Any], fused: bool = False) -> bool | None:
+    vals = [s["nees_mean"] for k, s in r.get("sources", {}).items()
+            if s.get("nees_mean") is not None and (k == "fused") == fused]
     if not vals:
         return None
     return all(GOALS["nees_lo"] <= v <= GOALS["nees_hi"] for v in vals)
@@ -511,6 +511,14 @@ def _never_worse(r: dict[str, Any]) -> bool | None:
     if r.get("rmse_ratio") is None or r.get("max_ratio") is None:
         return None
     return bool(r["rmse_ratio"] <= 1.0 and r["max_ratio"] <= 1.0)
+
+
+def _nees_checks(group: str, rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    span = f"{GOALS['nees_lo']:g}-{GOALS['nees_hi']:g}"
+    return [_check(f"mean position NEES of each fix source (plane, marker) within {span}",
+                   group, rows, _nees_ok),
+            _check(f"mean position NEES of the fused output within {span}", group, rows,
+                   lambda r: _nees_ok(r, fused=True))]
 
 
 def verdicts(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -531,8 +539,7 @@ def verdicts(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
                     "ckpt_max_m"]))
         out.append(_check("fused never worse than the best single source (RMSE and max at "
                           "its stamps)", group, g, _never_worse))
-        out.append(_check(f"mean position NEES of every source within {GOALS['nees_lo']:g}-"
-                          f"{GOALS['nees_hi']:g}", group, g, _nees_ok))
+        out.extend(_nees_checks(group, g))
         sym = [r for r in g if r["scenario"] == "corridor_symmetric"]
         if sym:
             out.append(_check(f"corridor_symmetric fused max error <= {GOALS['sym_max_m']} m",
@@ -548,8 +555,7 @@ def verdicts(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     if smp:
         out.append(_check("fused never worse than the best single source", "SAMPLE", smp,
                           _never_worse))
-        out.append(_check(f"mean position NEES of every source within {GOALS['nees_lo']:g}-"
-                          f"{GOALS['nees_hi']:g}", "SAMPLE", smp, _nees_ok))
+        out.extend(_nees_checks("SAMPLE", smp))
     cs = [r for r in smp if r["scenario"] == "corridor_short"]
     if cs:
         out.append(_check(
@@ -575,19 +581,27 @@ def summarize(rows: list[dict[str, Any]], notes: list[str]) -> dict[str, Any]:
 
 
 # --------------------------------------------------------------------------- printing
+def _nees(v: float | None) -> str:
+    if v is None:
+        return "-"
+    return f"{v:.1f}" if v < 1000.0 else f"{v:.0e}"
+
+
+def _cell(rmse: float | None, mx: float | None, nees: float | None) -> str:
+    return f"{_fmt(rmse)}/{_fmt(mx)}/{_nees(nees):>5}"
+
+
 def _src_cell(r: dict[str, Any], name: str) -> str:
     s = r.get("sources", {}).get(name)
     if not s:
         return f"{'-':>19}"
-    return f"{_fmt(s['rmse_m'])}/{_fmt(s['max_m'])}/{_fmt(s.get('nees_mean'), '.1f'):>5}"
+    return f"{_cell(s['rmse_m'], s['max_m'], s.get('nees_mean')):>19}"
 
 
 def _agg_cell(a: dict[str, Any], name: str) -> str:
     if name == "fused":
-        return (f"{_fmt(a['rmse_m'])}/{_fmt(a['max_m'])}/"
-                f"{_fmt(a['fused_nees'], '.1f'):>5}")
-    return (f"{_fmt(a[f'{name}_rmse_m'])}/{_fmt(a[f'{name}_max_m'])}/"
-            f"{_fmt(a[f'{name}_nees'], '.1f'):>5}")
+        return f"{_cell(a['rmse_m'], a['max_m'], a['fused_nees']):>19}"
+    return f"{_cell(a[f'{name}_rmse_m'], a[f'{name}_max_m'], a[f'{name}_nees']):>19}"
 
 
 def print_fusion(summary: dict[str, Any]) -> None:
@@ -620,14 +634,14 @@ def print_fusion(summary: dict[str, Any]) -> None:
     _say("-" * len(head))
     for key, a in summary["aggregate"].items():
         scenario, group = key.split("|")
-        for kind in ("mean", "worst"):
+        for kind in ("mean", "worst") if len(a["failed"]) < len(a["seeds"]) else ():
             v = a[kind]
             _say(f"{scenario:<18} {group:<8} {kind:>5} {_fmt(v['ckpt_rmse_m']):>7} "
                  f"{_fmt(v['ckpt_max_m']):>6}  {_agg_cell(v, 'plane')}  "
                  f"{_agg_cell(v, 'marker')}  {_agg_cell(v, 'fused')}  {'':>6} "
                  f"{_fmt(v['rmse_ratio'], '.2f'):>6} {_fmt(v['max_ratio'], '.2f'):>6}")
         if a["failed"]:
-            _say(f"{'':<18} {group:<8} seeds without a fused output: {a['failed']}")
+            _say(f"{scenario:<18} {group:<8} seeds without a fused output: {a['failed']}")
     others = [r for r in rows if r["subset"] != "all"]
     if others:
         _print_subsets(others)

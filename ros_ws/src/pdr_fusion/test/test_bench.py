@@ -140,8 +140,11 @@ def test_verdicts_per_group_name_the_failing_seeds() -> None:
     assert ck["verdict"] == "FAIL" and ck["failed"] == ["corridor_loop s11"]
     assert v[("TUNING", "corridor_loop fused")]["verdict"] == "PASS"
     assert v[("HELD-OUT", "fused never")]["failed"] == ["corridor_loop s11"]
-    assert v[("HELD-OUT", "mean position")]["verdict"] == "PASS"
-    assert v[("SAMPLE", "mean position")]["verdict"] == "FAIL"
+    nees = {(x["group"], "fused" in x["goal"]): x["verdict"] for x in bench.verdicts(rows)
+            if "NEES" in x["goal"]}
+    assert nees[("HELD-OUT", False)] == "PASS" and nees[("HELD-OUT", True)] == "PASS"
+    assert nees[("SAMPLE", False)] == "FAIL"  # the plane fixes' 0.4
+    assert nees[("SAMPLE", True)] == "PASS"  # the fused output's 2.0
     assert v[("SAMPLE", "office_short fused")]["verdict"] == "PASS"
     rows[1]["status"] = "no /localization/odom"  # no output at all fails every goal
     v2 = [x for x in bench.verdicts(rows) if x["group"] == "HELD-OUT"]
