@@ -1,20 +1,25 @@
 """Benchmarks of pdr_fusion (`./indoorloc bench fusion`, `./indoorloc bench pdr-real`).
 
-`fusion`: simulated recordings (`indoorloc_core.sim`), the graph offline, scored by
-`indoorloc_core.evaluation`: /localization/odom with all inputs and with subsets (VIO +
-planes; IMU + images without VIO; IMU only with a known start), checkpoint RMSE / p95 /
-max, loop-closure error in % of path length, step count error; plus one row with
-synthetic fixes (truth + noise: what the filter does with fixes of a known quality).
-Subsets are made by taking topics away from every component's inputs (as if the recording
-had not had them).
+`fusion`: measures generalization and tunes nothing. Simulated recordings
+(`indoorloc_core.sim`, sensor figures drawn per seed) of each scenario over TUNING seeds
+(0, 1, 2: figures that may be used to choose parameters) and HELD-OUT seeds (10-14: never
+used for that), reported apart, plus the shared samples made by another tool (map build +
+offline + eval as the README runs them). The graph runs offline, scored by
+`indoorloc_core.evaluation`: per recording the fused checkpoint RMSE / max, per source
+(plane fixes, marker fixes, the fused output) RMSE / max / mean position NEES, the fused
+output against the best fix source at that source's own stamps; per scenario and group the
+mean and the worst seed; the issue #13 goals as PASS / FAIL. Input subsets (VIO + planes;
+IMU + images without VIO; IMU only with a known start; synthetic fixes) are made by taking
+topics away from every component's inputs (as if the recording had not had them).
 
 `pdr-real`: the real traces in `../shared/data/` (read in place): the Oxford step counter
 (step count error against the foot switches, per trace) and the Tyrex attitude walks
 (heading RMSE against motion capture, beside Android's rotation vector and plain gyro
 integration).
 
-Figures are printed as measured, goals met or not; parameters are the packages' defaults
-(config/*.yaml), the same for every recording."""
+Figures are printed as measured, goals met or not. Every component runs with its node's
+own parameters (the declarations overlaid by config/*.yaml, as `./indoorloc offline` reads
+them), the same for every recording; the bench constructs no configuration of its own."""
 
 from __future__ import annotations
 
