@@ -180,6 +180,43 @@ plane_matcher:
     # /plane_matcher/map_to_odom is published for every accepted match. Default: 1.0.
     max_fix_sigma_m: 1.0
 
+    # ------------------------------------------------------------------ outside priors
+    # Sources independent of the plane fixes that may break a tie the planes cannot: when
+    # relocalizing, a candidate whose likelihood under these priors is prior_decisive_ratio
+    # times smaller than that of the top candidate they fit best is ruled out (a 180 deg
+    # twin of a symmetric corridor). They never move an estimate and are not used while
+    # tracking. /localization/odom is NOT a source: it is made from the plane fixes.
+    # docs/plane_matcher.md, "Outside priors".
+    # Use the heading of /pdr/odom (pdr_fusion's dead reckoning: gyro + magnetometer, which
+    # never reads a plane fix). Default: true.
+    prior_pdr_heading: true
+    # Use /marker_locator/fix (a tag sighting: position and yaw, in map_frame). Default: true.
+    prior_marker_fix: true
+    # Map yaw of pdr_odom's x axis (magnetic east), deg: minus the site's magnetic
+    # declination (east positive; pdr_fusion's magnetic_declination_deg) for a plan whose y
+    # is true north, plus the plan's own rotation; marker_locator's pdr_yaw_offset_deg has
+    # the same meaning. Default: 0.0.
+    pdr_yaw_offset_deg: 0.0
+    # Sigma of an outside heading, at least (deg): /pdr/odom's heading (its own variance
+    # when larger) and a marker fix's yaw. Generous: magnetometers indoors are often 10-30 deg
+    # off near steel. Default: 25.0.
+    prior_heading_sigma_deg: 25.0
+    # Sigma of an outside position, at least (m): a marker fix's position covariance is
+    # raised to it. Default: 1.0.
+    prior_position_sigma_m: 1.0
+    # Outside priors older than this at a match are not used (s); a used one is carried to
+    # the match through VIO, its sigma grown by the drift_* random walks. Default: 5.0.
+    prior_max_age_s: 5.0
+    # Likelihood ratio (-) at which a prior rules out a candidate in favour of the top
+    # candidate it fits best (which must pass gate_chi2 against it). Default: 100.0.
+    # [ADVANCED]
+    prior_decisive_ratio: 100.0
+    # The top candidates a prior may choose from: quality at least this fraction of the
+    # best's, i.e. candidates the planes rate as good as the best (the twins of a symmetric
+    # building tie). Looser lets a prior pick a worse candidate while the right one is
+    # missing from the search (-). Default: 0.9. [ADVANCED]
+    prior_tie_ratio: 0.9
+
     # ------------------------------------------------------------------ model
     # Spacing of the points sampled along the model's segments for its spatial index (m).
     # Default: 0.5. [ADVANCED]

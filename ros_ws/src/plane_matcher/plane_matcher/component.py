@@ -10,7 +10,13 @@ device goes to the `Tracker` (local search under the propagated prior, or global
 and confirmation when lost). An accepted transform is published as the correction
 `/plane_matcher/map_to_odom` (map -> odom, yaw only, rigid at the device) and, when its
 position sigma is at most `max_fix_sigma_m`, as the device pose `/plane_matcher/fix`, both
-at the stamp of the VIO pose used. Nothing non-finite is ever published."""
+at the stamp of the VIO pose used. Nothing non-finite is ever published.
+
+Outside priors (`priors.py`): the latest `/pdr/odom` (a rough device heading, pdr_odom's
+x axis at `pdr_yaw_offset_deg` in the map) and `/marker_locator/fix` (a device pose in the
+map), neither of which depends on the plane fixes, are carried through the VIO pose at
+their stamps into statements about `map <- odom` and handed to the tracker, which uses
+them only to choose among its own candidates while relocalizing."""
 
 from __future__ import annotations
 
@@ -31,11 +37,16 @@ from .errors import PlaneMatcherError
 from .matcher import MatchConfig
 from .model import ModelConfig, WallModel
 from .plane_set import PlaneSet, WorkingSetConfig, working_set
+from .priors import HeadingTerm, OutsidePrior, PointTerm, Term
 from .segments import FloatArray
 from .tracker import Decision, Tracker, TrackerConfig
 
 FIX_TOPIC = "/plane_matcher/fix"
 MAP_TO_ODOM_TOPIC = "/plane_matcher/map_to_odom"
+PDR_TOPIC = "/pdr/odom"
+MARKER_FIX_TOPIC = "/marker_locator/fix"
+#: a prior's variance at or above this (rad^2 for yaw) says "unknown": the term is left out
+PRIOR_UNKNOWN_VAR = 1e3
 
 #: variance published for the components a plane match does not estimate (z, roll, pitch)
 UNKNOWN_VAR = 1e6
@@ -74,6 +85,69 @@ def odom_to_pose2d(msg: Any) -> Pose2D | None:
     quat = (vals[3] / n, vals[4] / n, vals[5] / n, vals[6] / n)
     return Pose2D(msgs.stamp_to_ns(msg.header.stamp), vals[0], vals[1], vals[2],
                   yaw_from_quat(*quat), quat)
+
+
+@dataclass(frozen=True)
+class OutsidePose:
+    """An outside statement about the device in the map at `stamp_ns`: a heading
+    (`yaw_rad`, variance `yaw_var`; None when it gives none) and/or a position (`xy`,
+    covariance `xy_cov`; None when it gives none)."""
+
+    stamp_ns: int
+    yaw_rad: float | None
+    yaw_var: float
+    xy: tuple[float, float] | None = None
+    xy_cov: FloatArray | None = None
+
+
+def _cov6(msg_cov: Any) -> FloatArray | None:
+    """A 6x6 pose covariance (x, y, z, roll, pitch, yaw) from its 36 numbers, or None."""
+    c = np.asarray(list(msg_cov), dtype=np.float64)
+    return c.reshape(6, 6) if c.size == 36 else None
+
+
+def _msg_yaw(q: Any) -> float | None:
+    vals = [float(v) for v in (q.x, q.y, q.z, q.w)]
+    if not all(math.isfinite(v) for v in vals) or math.sqrt(sum(v * v for v in vals)) < 1e-9:
+        return None
+    return yaw_from_quat(*vals)
+
+
+def pdr_heading_from_odom(msg: Any, offset_rad: float) -> OutsidePose | None:
+    """The device heading in the map from a `/pdr/odom` Odometry (either flavour): the
+    yaw of base_link in pdr_odom (x magnetic east) plus `offset_rad` (the map yaw of
+    pdr_odom's x axis), with the message's yaw variance (NaN when it has none usable).
+    None when the orientation is non-finite or zero."""
+    yaw = _msg_yaw(msg.pose.pose.orientation)
+    if yaw is None:
+        return None
+    cov = _cov6(msg.pose.covariance)
+    var = float(cov[5, 5]) if cov is not None else math.nan
+    if not (math.isfinite(var) and var > 0.0):
+        var = math.nan
+    return OutsidePose(msgs.stamp_to_ns(msg.header.stamp),
+                       float(wrap_angle(yaw + offset_rad)), var)
+
+
+def outside_pose_from_fix(msg: Any) -> OutsidePose | None:
+    """A device pose in the map from a PoseWithCovarianceStamped (either flavour): the
+    position with its 2x2 covariance and the yaw with its variance (left out when the
+    covariance calls it unknown, >= PRIOR_UNKNOWN_VAR). None when the position or its
+    covariance is non-finite or not positive definite."""
+    p = msg.pose.pose.position
+    xy = (float(p.x), float(p.y))
+    cov = _cov6(msg.pose.covariance)
+    if cov is None or not all(math.isfinite(v) for v in xy):
+        return None
+    c2 = cov[0:2, 0:2]
+    c2 = 0.5 * (c2 + c2.T)
+    if not np.isfinite(c2).all() or float(np.linalg.eigvalsh(c2).min()) <= 0.0:
+        return None
+    yaw = _msg_yaw(msg.pose.pose.orientation)
+    var = float(cov[5, 5])
+    if yaw is None or not (math.isfinite(var) and 0.0 < var < PRIOR_UNKNOWN_VAR):
+        yaw, var = None, math.nan
+    return OutsidePose(msgs.stamp_to_ns(msg.header.stamp), yaw, var, xy, c2)
 
 
 def segments_from_markers(msg: Any) -> tuple[FloatArray, int]:
@@ -235,6 +309,25 @@ PARAMS: tuple[ParamSpec, ...] = (
        "full search's support triggers the full search", 0.0, 1.0),
     _p("max_fix_sigma_m", 1.0, "a fix is published only when its position sigma is at most "
        "this (m); the correction is published regardless", 0.01, 100.0),
+    # outside priors (only to choose among the matcher's own candidates when lost)
+    _p("prior_pdr_heading", True, "use the heading of /pdr/odom (pdr_fusion's dead reckoning, "
+       "independent of the plane fixes) as a prior when relocalizing"),
+    _p("prior_marker_fix", True, "use /marker_locator/fix (a tag sighting, independent of the "
+       "plane fixes) as a prior when relocalizing"),
+    _p("pdr_yaw_offset_deg", 0.0, "map yaw of pdr_odom's x axis (magnetic east): minus the "
+       "magnetic declination for a true-north plan, plus the plan's rotation (deg)",
+       -360.0, 360.0),
+    _p("prior_heading_sigma_deg", 25.0, "sigma of an outside heading, at least (deg): "
+       "magnetometers indoors are poor", 1.0, 180.0),
+    _p("prior_position_sigma_m", 1.0, "sigma of an outside position, at least (m)", 0.01,
+       100.0),
+    _p("prior_max_age_s", 5.0, "outside priors older than this at a match are not used (s)",
+       0.0, 600.0),
+    _p("prior_decisive_ratio", 100.0, "a prior rules out a candidate whose likelihood under "
+       "it is at least this many times smaller than the best-fitting top candidate's (-)",
+       1.0, 1e12),
+    _p("prior_tie_ratio", 0.9, "... the top candidates: those with at least this fraction of "
+       "the best quality (the planes cannot tell them apart) (-)", 0.5, 1.0),
     # model
     _p("index_step_m", 0.5, "spacing of the model's spatial-index samples (m)", 0.05, 10.0),
     _p("min_model_segment_m", 0.1, "model segments shorter than this are ignored (m)",
@@ -299,6 +392,8 @@ def configs_from_params(p: Mapping[str, Any]) -> Configs:
         fast_sigma_m=p["fast_sigma_m"],
         verify_every=p["verify_every"],
         fast_min_ratio=p["fast_min_ratio"],
+        prior_decisive_ratio=p["prior_decisive_ratio"],
+        prior_tie_ratio=p["prior_tie_ratio"],
     )
     model = ModelConfig(
         min_segment_length_m=p["min_model_segment_m"],
@@ -333,6 +428,8 @@ class UpdateRecord:
     update_s: float  # working set + match + decision + outputs (wall clock)
     update_cpu_s: float  # the same in CPU time of this thread (immune to other load)
     match_cpu_s: float  # the match itself, CPU time
+    prior_sources: tuple[str, ...] = ()  # outside priors handed to this match
+    prior_ruled_out: int = 0  # candidates they ruled out
 
 
 # --------------------------------------------------------------------------- component
@@ -342,6 +439,9 @@ class PlaneMatcherComponent(Component):
         "/vio/odom": "nav_msgs/msg/Odometry",
         "/vio/planes": "visualization_msgs/msg/MarkerArray",
         "/map/planes": "visualization_msgs/msg/MarkerArray",
+        # outside priors (module docstring); both are independent of the plane fixes
+        PDR_TOPIC: "nav_msgs/msg/Odometry",
+        MARKER_FIX_TOPIC: "geometry_msgs/msg/PoseWithCovarianceStamped",
     }
     # planes are matched at the newest VIO pose at or before their stamp: the pose of the
     # same stamp goes first, whichever reaches the node first live
@@ -371,6 +471,10 @@ class PlaneMatcherComponent(Component):
         self._planes_ns = 0
         self.records: deque[UpdateRecord] = deque(maxlen=200_000)
         self._said: set[str] = set()
+        # outside priors: the latest of each source, and the VIO poses (stamp, x, y, yaw,
+        # path) of the last `prior_max_age_s` that carry them to a match
+        self._outside: dict[str, OutsidePose] = {}
+        self._vio_hist: deque[tuple[int, float, float, float, float]] = deque()
 
     def _once(self, key: str, text: str) -> None:
         if key not in self._said:
@@ -387,6 +491,8 @@ class PlaneMatcherComponent(Component):
                 return self._on_planes(stamp_ns, msg)
             if topic == "/map/planes":
                 self._on_map(msg)
+            if topic in (PDR_TOPIC, MARKER_FIX_TOPIC):
+                self._on_outside(topic, msg)
         except (AttributeError, TypeError, ValueError, OverflowError) as exc:
             self.counters.bump(self.counters.dropped, topic)
             self._once(f"bad:{topic}", f"{topic}: malformed message dropped "
@@ -423,7 +529,96 @@ class PlaneMatcherComponent(Component):
             if step <= MAX_VIO_STEP_M:
                 self.path_m += step
         self.pose = pose
+        self._remember_vio(pose)
         return self._maybe_match()
+
+    # ----------------------------------------------------------------- outside priors
+    def _remember_vio(self, pose: Pose2D) -> None:
+        hist = self._vio_hist
+        if hist and pose.stamp_ns <= hist[-1][0]:
+            return  # out of order: the history stays sorted
+        hist.append((pose.stamp_ns, pose.x, pose.y, pose.yaw_rad, self.path_m))
+        keep_ns = int((self.config["prior_max_age_s"] + self.config["max_vio_age_s"]) * 1e9)
+        while len(hist) > 2 and hist[1][0] < pose.stamp_ns - keep_ns:
+            hist.popleft()
+
+    def _vio_at(self, stamp_ns: int) -> tuple[float, float, float, float] | None:
+        """The VIO pose (x, y, yaw, path) at `stamp_ns`, interpolated between the poses
+        around it; outside the history or across a gap longer than `max_vio_age_s`, the
+        nearest pose if it is at most that far; else None."""
+        hist = self._vio_hist
+        if not hist:
+            return None
+        max_ns = int(self.config["max_vio_age_s"] * 1e9)
+        i = len(hist) - 1
+        while i > 0 and hist[i][0] > stamp_ns:
+            i -= 1
+        a = hist[i]
+        b = hist[i + 1] if i + 1 < len(hist) and a[0] <= stamp_ns else None
+        if b is None or b[0] - a[0] > max_ns:
+            near = a if b is None or stamp_ns - a[0] <= b[0] - stamp_ns else b
+            return near[1:] if abs(stamp_ns - near[0]) <= max_ns else None
+        f = (stamp_ns - a[0]) / max(b[0] - a[0], 1)
+        yaw = a[3] + f * float(wrap_angle(b[3] - a[3]))
+        return (a[1] + f * (b[1] - a[1]), a[2] + f * (b[2] - a[2]), float(wrap_angle(yaw)),
+                a[4] + f * (b[4] - a[4]))
+
+    def _on_outside(self, topic: str, msg: Any) -> None:
+        c = self.config
+        if topic == PDR_TOPIC:
+            if not c["prior_pdr_heading"]:
+                return
+            got = pdr_heading_from_odom(msg, math.radians(c["pdr_yaw_offset_deg"]))
+        else:
+            if not c["prior_marker_fix"]:
+                return
+            if str(msg.header.frame_id) != c["map_frame"]:
+                self.counters.bump(self.counters.dropped, topic)
+                self._once("priorframe", f"{topic}: a fix in frame '{msg.header.frame_id}', "
+                           f"not '{c['map_frame']}', is dropped (counted)")
+                return
+            got = outside_pose_from_fix(msg)
+        if got is None:
+            self.counters.bump(self.counters.dropped, topic)
+            self._once(f"badprior:{topic}", f"{topic}: a prior with a non-finite or invalid "
+                       "pose or covariance is dropped; later ones are counted silently")
+            return
+        self._outside[topic] = got
+
+    def outside_prior(self, pose: Pose2D) -> OutsidePrior | None:
+        """What the outside priors say about `map <- odom` at `pose`: each source's latest
+        statement at most `prior_max_age_s` old, carried through the VIO pose at its stamp
+        (priors.py), its variance at least the configured sigmas and grown by the
+        tracker's drift model over the distance walked and the time since."""
+        c, tc = self.config, self.cfg.tracker
+        max_ns = int(c["prior_max_age_s"] * 1e9)
+        var_h = math.radians(c["prior_heading_sigma_deg"]) ** 2
+        var_p = c["prior_position_sigma_m"] ** 2
+        terms: list[Term] = []
+        sources: list[str] = []
+        for topic, op in self._outside.items():
+            age_ns = pose.stamp_ns - op.stamp_ns
+            if abs(age_ns) > max_ns:
+                continue
+            at = self._vio_at(op.stamp_ns)
+            if at is None:
+                continue
+            ox, oy, oyaw, opath = at
+            dd = abs(self.path_m - opath)
+            dt = abs(age_ns) / 1e9
+            n0 = len(terms)
+            if op.yaw_rad is not None:
+                var = max(var_h, op.yaw_var) if math.isfinite(op.yaw_var) else var_h
+                var += tc.yaw_rw_rad_per_sqrt_m**2 * dd + tc.yaw_rw_rad_per_sqrt_s**2 * dt
+                if var < PRIOR_UNKNOWN_VAR:
+                    terms.append(HeadingTerm(float(wrap_angle(op.yaw_rad - oyaw)), var))
+            if op.xy is not None and op.xy_cov is not None:
+                w, v = np.linalg.eigh(op.xy_cov)
+                cov = (v * np.maximum(w, var_p)) @ v.T + np.eye(2) * tc.xy_rw_m_per_sqrt_m**2 * dd
+                terms.append(PointTerm(np.array([ox, oy]), np.array(op.xy), cov))
+            if len(terms) > n0:
+                sources.append(topic)
+        return OutsidePrior(tuple(terms), tuple(sources)) if terms else None
 
     def _on_planes(self, stamp_ns: int, msg: Any) -> list[Output]:
         before = self.planes.dropped
@@ -462,12 +657,15 @@ class PlaneMatcherComponent(Component):
         c0 = time.thread_time()
         anchor = np.array([pose.x, pose.y])
         dets = working_set(self.planes, anchor, self.path_m, self.cfg.working)
-        dec = self.tracker.update(dets, model, anchor, self.path_m, pose.stamp_ns / 1e9)
+        outside = self.outside_prior(pose)  # the tracker uses it only when lost
+        dec = self.tracker.update(dets, model, anchor, self.path_m, pose.stamp_ns / 1e9,
+                                  outside)
         outs = self._outputs(pose, dec) if dec.accepted else []
         self.records.append(UpdateRecord(
             pose.stamp_ns, dec.status, dec.mode, dec.state, dec.n_planes, dec.inliers,
             dec.n_hypotheses, dec.match_s, time.perf_counter() - t0, time.thread_time() - c0,
-            dec.match_cpu_s))
+            dec.match_cpu_s, outside.sources if outside is not None else (),
+            dec.prior_ruled_out))
         for o in outs:
             self.counters.bump(self.counters.emitted, o.topic)
         return outs

@@ -32,6 +32,7 @@ Ambiguity (`rival`) and the use of the prior over time are decided by the caller
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cached_property
 from typing import Any
@@ -1018,6 +1019,7 @@ def match(
     dets: Detections, model: WallModel, cfg: MatchConfig, anchor: FloatArray,
     prior: Prior | None = None, rng: np.random.Generator | None = None, fast: bool = False,
     extra: FloatArray | None = None,
+    favoured: Callable[[FloatArray], BoolArray] | None = None,
 ) -> MatchResult:
     """One match of `dets` (in odom, anchored at the device position `anchor`) against
     `model`: a local search restricted by `prior` when given, otherwise a global search.
@@ -1027,7 +1029,12 @@ def match(
     segments nearest to each detection under it (the tracking fast path; the caller runs
     the full local search regularly and whenever the fast result degrades). `extra` (H, 4)
     are hypotheses added to a global search (the previous update's candidates, so that a
-    rival seen once is not lost to the random draw of pairs)."""
+    rival seen once is not lost to the random draw of pairs). `favoured` (global search):
+    which cluster representatives (H, 4) an outside prior finds plausible; after the usual
+    `refine_top_global` refinements, as many more are spent on the best favoured clusters
+    not yet covered (only added: in a symmetric building the twins the prior will rule
+    out would otherwise take half the refinements, and the right hypothesis may be left
+    out of the search)."""
     rng = rng if rng is not None else np.random.default_rng(0)
     anchor = np.asarray(anchor, dtype=np.float64).reshape(2)
     if dets.m < 2:
@@ -1131,6 +1138,21 @@ def match(
         if any(not distinct(cnd.x, c.x, cfg) for c in refined):
             continue
         refined.append(cnd)
+    if favoured is not None and mode == "global":
+        fav = np.asarray(favoured(reps), dtype=bool)
+        more = 0
+        for h in order:
+            if more >= top:
+                break
+            if not fav[h] or count[h] <= 0.0 or int(h) in ahead:
+                continue
+            if any(not distinct(reps[h], c.x, cfg) for c in refined):
+                continue
+            more += 1
+            c_h = _merge_candidates(cand[h], dets, model, cfg, anchor, reps[h])
+            cnd = refine(reps[h], dets, model, cfg, anchor, c_h, prior, int(votes[h]))
+            if cnd is not None and all(distinct(cnd.x, c.x, cfg) for c in refined):
+                refined.append(cnd)
     refined.sort(key=lambda c: (-c.support, -c.quality))
     return MatchResult(mode, tuple(refined), n_hyp, int(reps.shape[0]))
 

@@ -265,3 +265,16 @@ def _visible(walls: FloatArray, dev: FloatArray, radius_m: float
             p, q = a + s0 * u, a + s1 * u
             out.append((wid, (float(p[0]), float(p[1]), float(q[0]), float(q[1]))))
     return out
+
+
+def symmetric_floor() -> tuple[FloatArray, FloatArray, Sim2]:
+    """A building the planes cannot place: `corridor_floor` and its copy turned by 180 deg
+    about the end of its north corridor, joined there into one Z-shaped corridor (east
+    30 m, north 31 m, east 30 m) with the rooms on both sides. Every place has a twin under
+    the half turn `twin`, so a walk's planes fit the true transform and `twin` composed
+    with it equally well. Returns (walls, the route of `corridor_floor`, twin)."""
+    walls, route = corridor_floor()
+    end = np.array([27.6, 18.0, 30.0, 18.0])  # the end wall becomes the join
+    walls = walls[~np.all(np.isclose(walls, end), axis=1)]
+    twin = Sim2(1.0, math.pi, 2 * 28.8, 2 * 18.0)  # p -> 2 C - p, C = (28.8, 18.0)
+    return np.vstack([walls, twin.apply_segments(walls)]), route, twin

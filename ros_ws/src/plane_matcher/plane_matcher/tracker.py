@@ -23,7 +23,13 @@ States:
   exceeds `max_prior_sigma_m`, the tracker is LOST again. While the prior is tight
   (`fast_sigma_m`) most updates take the fast path (the prior refined directly, no
   hypotheses); every `verify_every`-th update, and any update whose fast result loses
-  support, runs the full local search with its ambiguity test."""
+  support, runs the full local search with its ambiguity test.
+
+Outside priors (`priors.OutsidePrior`: a rough heading from `/pdr/odom`, a pose from
+`/marker_locator/fix`, both independent of the plane fixes) only choose: when LOST, the
+candidates a decisive prior rules out (`priors.choose`) are removed before the ambiguity
+and confirmation tests, so a twin the planes cannot tell apart no longer blocks the lock.
+No candidate is moved by a prior, and without one the decisions are unchanged."""
 
 from __future__ import annotations
 
@@ -46,7 +52,8 @@ from .matcher import (
     rival,
 )
 from .model import WallModel
-from .segments import FloatArray, Sim2
+from .priors import OutsidePrior, choose, plausible, prior_d2
+from .segments import BoolArray, FloatArray, Sim2
 
 LOST = "lost"
 TRACKING = "tracking"
@@ -78,6 +85,12 @@ class TrackerConfig:
     fast_min_ratio: float = 0.7
     """A fast result whose support falls below this fraction of the last full match's is
     not trusted: the full local search runs in the same update."""
+    prior_decisive_ratio: float = 100.0
+    """When lost, an outside prior rules out a candidate whose likelihood under it is at
+    least this many times smaller than that of the top candidate it fits best ..."""
+    prior_tie_ratio: float = 0.9
+    """... the top candidates being those the planes rate (nearly) as good as the best:
+    quality at least this fraction of the best's (twins of a symmetric building tie)."""
 
 
 @dataclass
@@ -106,6 +119,7 @@ class Decision:
     n_hypotheses: int = 0
     match_s: float = 0.0  # wall time of the match itself
     match_cpu_s: float = 0.0  # its CPU time (this thread)
+    prior_ruled_out: int = 0  # candidates an outside prior ruled out in this update
 
     @property
     def accepted(self) -> bool:
@@ -152,18 +166,22 @@ class Tracker:
         self.est: _Estimate | None = None
         # LOST: top-group candidates of the last update with their recent qualities
         self.tracks: list[tuple[Candidate, list[float], _Estimate]] = []
+        # LOST: tracks of the last few updates no candidate continues (and updates missed)
+        self.lapsed: list[tuple[Candidate, list[float], _Estimate, int]] = []
         self.recent: list[_Estimate] = []  # LOST: the last search's candidates
         self.challenger: _Estimate | None = None  # TRACKING: a rival of the state
         self.fails = 0
         self.since_full = 0  # tracking updates since the last full local search
         self.full_support = 0.0  # support of the last full local search's accepted match
         self.last_result: MatchResult | None = None
+        self._ruled_out = 0  # candidates the outside prior ruled out in this update
 
     def reset(self) -> None:
         """Forget everything (e.g. the map changed)."""
         self.state = LOST
         self.est = self.challenger = None
         self.tracks = []
+        self.lapsed = []
         self.recent = []
         self.fails = 0
         self.full_support = 0.0
@@ -175,8 +193,10 @@ class Tracker:
         return propagate(self.est, anchor, path_m, t_s, self.cfg)
 
     def update(self, dets: Detections, model: WallModel, anchor: FloatArray, path_m: float,
-               t_s: float) -> Decision:
-        """One matching update with detections `dets` (odom) at device position `anchor`."""
+               t_s: float, outside: OutsidePrior | None = None) -> Decision:
+        """One matching update with detections `dets` (odom) at device position `anchor`;
+        `outside`: what sources independent of the plane fixes say about the transform now
+        (used only to choose among the candidates when lost)."""
         anchor = np.asarray(anchor, dtype=np.float64).reshape(2)
         prior = self.prior(anchor, path_m, t_s)
         if prior is not None and _sigma_xy(prior.cov) > self.cfg.max_prior_sigma_m:
@@ -186,19 +206,27 @@ class Tracker:
             return Decision("few", "none", self.state, n_planes=dets.m)
         t0 = time.perf_counter()
         c0 = time.thread_time()
-        dec = self._update(dets, model, anchor, path_m, t_s, prior, t0)
-        return dataclasses.replace(dec, match_cpu_s=time.thread_time() - c0)
+        self._ruled_out = 0
+        dec = self._update(dets, model, anchor, path_m, t_s, prior, t0, outside)
+        return dataclasses.replace(dec, match_cpu_s=time.thread_time() - c0,
+                                   prior_ruled_out=self._ruled_out)
 
     def _update(self, dets: Detections, model: WallModel, anchor: FloatArray, path_m: float,
-                t_s: float, prior: Prior | None, t0: float) -> Decision:
+                t_s: float, prior: Prior | None, t0: float,
+                outside: OutsidePrior | None = None) -> Decision:
         if prior is None:
             extra = np.stack([propagate(e, anchor, path_m, t_s, self.cfg).x
                               for e in self.recent]) if self.recent else None
-            res = match(dets, model, self.mcfg, anchor, None, self.rng, extra=extra)
+            fav = None
+            if outside is not None and outside.terms:
+                def fav(xs: FloatArray, o: OutsidePrior = outside) -> BoolArray:
+                    return plausible(o, xs, anchor, self.cfg.gate_chi2)
+            res = match(dets, model, self.mcfg, anchor, None, self.rng, extra=extra,
+                        favoured=fav)
             self.last_result = res
             self.recent = [_Estimate(c.x.copy(), c.cov.copy(), anchor.copy(), path_m, t_s)
                            for c in res.candidates]
-            return self._update_lost(res, dets, anchor, path_m, t_s, t0)
+            return self._update_lost(res, dets, anchor, path_m, t_s, t0, outside)
         cfg = self.cfg
         if (self.since_full + 1 < cfg.verify_every and self.full_support > 0.0
                 and _sigma_xy(prior.cov) <= cfg.fast_sigma_m):
@@ -229,6 +257,7 @@ class Tracker:
         self.state = LOST
         self.recent = []
         self.tracks = []
+        self.lapsed = []
         self.est = self.challenger = None
         self.fails = 0
         self.full_support = 0.0
@@ -253,7 +282,8 @@ class Tracker:
                 and (c.fresh < 2 or c.fresh_fraction >= self.cfg.min_fresh_fraction))
 
     def _update_lost(self, res: MatchResult, dets: Detections, anchor: FloatArray,
-                     path_m: float, t_s: float, t0: float) -> Decision:
+                     path_m: float, t_s: float, t0: float,
+                     outside: OutsidePrior | None = None) -> Decision:
         """LOST: relocalization by a candidate that wins clearly over several updates.
 
         The refined candidates within `ambiguity_ratio` of the best quality form this
@@ -265,13 +295,18 @@ class Tracker:
         reaches `ambiguity_ratio` of its quality summed over those updates (a rival only
         counts where it was present). A true twin (symmetric corridor) stays in the top
         group every time and blocks the lock; a wrong candidate that fits a repetitive
-        stretch for an update or two does not."""
+        stretch for an update or two does not.
+
+        An outside prior decisive between the top candidates (`priors.choose`) first
+        removes those it rules out, so they neither rival the best now nor continue their
+        tracks; the remaining candidates go through the same tests."""
         cfg = self.cfg
         dt = time.perf_counter() - t0
         cands = list(res.candidates)
         if not cands:
             self.tracks = []
             return self._decision("no_match", res, dets, dt)
+        cands = self._outside_choice(cands, outside, anchor)
         q_best = cands[0].quality
         group = [c for c in cands if c.quality >= cfg.ambiguity_ratio * q_best]
         n = cfg.confirm_updates
@@ -284,6 +319,7 @@ class Tracker:
                     hist = prev_hist
                     break
             tracks.append((c, (hist + [c.quality])[-n:]))
+        self._lapse(group, anchor, path_m, t_s)
         self.tracks = [(c, h, _Estimate(c.x.copy(), c.cov.copy(), anchor.copy(), path_m, t_s))
                        for c, h in tracks]
         best = cands[0]
@@ -297,15 +333,70 @@ class Tracker:
         else:
             total = sum(hist_best)
             rivals = [sum(h) for c, h in tracks[1:] if distinct(c.x, best.x, self.mcfg)]
+            if outside is not None and outside.terms:
+                # a lapsed track is compared per update (it was present in fewer of them)
+                rivals += [total * r / (sum(hist_best) / len(hist_best)) for r in
+                           self._lapsed_rivals(best, outside, anchor, path_m, t_s)]
             status = "ambiguous" if any(r >= cfg.ambiguity_ratio * total for r in rivals) \
                 else "lock"
         if status != "lock":
             return self._decision(status, res, dets, dt)
         self.state = TRACKING
         self.tracks = []
+        self.lapsed = []
         self.full_support = best.support
         self.since_full = 0
         return self._accept(best, res, dets, anchor, path_m, t_s, dt)
+
+    def _lapse(self, group: list[Candidate], anchor: FloatArray, path_m: float,
+               t_s: float) -> None:
+        """Keep the tracks of the last `confirm_updates` - 1 updates that no candidate of
+        this update's top group continues (`lapsed`, with the updates they have missed)."""
+        cfg = self.cfg
+        old = [(c, h, e, 0) for c, h, e in self.tracks] + self.lapsed
+        kept = []
+        for c, h, e, missed in old:
+            if missed + 1 >= cfg.confirm_updates:
+                continue
+            prior = propagate(e, anchor, path_m, t_s, cfg)
+            if any(mahalanobis2(g, prior, self.mcfg) <= cfg.gate_chi2 for g in group):
+                continue  # continued (or re-found) in this update
+            kept.append((c, h, e, missed + 1))
+        self.lapsed = kept
+
+    def _lapsed_rivals(self, best: Candidate, outside: OutsidePrior, anchor: FloatArray,
+                       path_m: float, t_s: float) -> list[float]:
+        """With an outside prior deciding, the mean qualities of the lapsed tracks that
+        still rival `best`: distinct from it and not ruled out by the prior. The prior has
+        removed the twins that would otherwise have blocked a lock; a candidate the planes
+        liked as much a moment ago (the right one, missed by one search) must not be
+        forgotten in the same update, or a wrong one that happens to share the prior's
+        heading locks."""
+        log_ratio = math.log(self.cfg.prior_decisive_ratio)
+        d_best = prior_d2(outside, best, anchor)
+        out = []
+        for c, h, e, _ in self.lapsed:
+            moved = dataclasses.replace(c, x=propagate(e, anchor, path_m, t_s, self.cfg).x)
+            if not distinct(moved.x, best.x, self.mcfg):
+                continue
+            if 0.5 * (prior_d2(outside, moved, anchor) - d_best) >= log_ratio:
+                continue
+            out.append(sum(h) / len(h))
+        return out
+
+    def _outside_choice(self, cands: list[Candidate], outside: OutsidePrior | None,
+                        anchor: FloatArray) -> list[Candidate]:
+        """`cands` without the candidates a decisive outside prior rules out."""
+        if outside is None or not outside.terms:
+            return cands
+        top = [c for c in cands if c.quality >= self.cfg.prior_tie_ratio * cands[0].quality]
+        choice = choose(cands, top, outside, anchor, self.cfg.prior_decisive_ratio,
+                        self.cfg.gate_chi2, self.mcfg)
+        if not choice.ruled_out:
+            return cands
+        gone = {id(c) for c in choice.ruled_out}
+        self._ruled_out = len(gone)
+        return [c for c in cands if id(c) not in gone]
 
     def _update_tracking(self, res: MatchResult, prior: Prior, dets: Detections,
                          anchor: FloatArray, path_m: float, t_s: float, dt: float) -> Decision:
