@@ -94,6 +94,12 @@ marker_locator:
     # per sqrt(second) (0 .. 10); chosen on simulator seeds 0-2 (0.2 / 0.5 / 1.0 tried).
     # Default: 0.5. [ADVANCED]
     track_vio_yaw_noise_deg_per_sqrt_s: 0.5
+    # Correlation time of the heading error that successive views of the same tags share
+    # (the tracker's state c; its share of the variance, tag_yaw_corr, is calibrated in the
+    # covariance file), seconds (0.01 .. 3600). Chosen on simulator seeds 0-2: the
+    # correlation of the normalised errors was 0.76 / 0.70 / 0.63 / 0.46 / 0.39 at
+    # 0.25 / 1 / 2 / 4.5 / 9 s apart. Default: 10.0. [ADVANCED]
+    track_tag_error_tau_s: 10.0
     # /vio/odom older than this no longer carries the heading: the gyro does, seconds
     # (0 .. 10). Default: 0.2. [ADVANCED]
     track_vio_timeout_s: 0.2

@@ -102,6 +102,8 @@ PARAMS: tuple[ParamSpec, ...] = (
               "(fraction)", min=0.0, max=0.5),
     ParamSpec("track_vio_yaw_noise_deg_per_sqrt_s", 0.5, "yaw random walk of a heading "
               "carried by /vio/odom's rotation (deg/sqrt(s))", min=0.0, max=10.0),
+    ParamSpec("track_tag_error_tau_s", 10.0, "correlation time of the heading error that "
+              "successive views of the same tags share (s)", min=0.01, max=3600.0),
     ParamSpec("track_vio_timeout_s", 0.2, "/vio/odom older than this: the gyro carries the "
               "heading (s)", min=0.0, max=10.0),
     ParamSpec("gravity_tau_s", 1.0, "time constant of the gravity filter (s)", min=0.01,
@@ -167,6 +169,7 @@ def locator_config(cfg: Mapping[str, Any], cov: CovarianceModel) -> LocatorConfi
             vio_yaw_noise_rad_per_sqrt_s=math.radians(
                 cfg["track_vio_yaw_noise_deg_per_sqrt_s"]),
             vio_timeout_s=cfg["track_vio_timeout_s"], max_age_s=cfg["track_max_age_s"],
+            tag_bias_tau_s=cfg["track_tag_error_tau_s"],
             max_gap_s=cfg["gravity_max_gap_s"],
         ),
         min_distance_m=cfg["min_distance_m"], max_distance_m=cfg["max_distance_m"],
