@@ -52,7 +52,7 @@ from .matcher import (
     rival,
 )
 from .model import WallModel
-from .priors import OutsidePrior, choose, plausible, prior_d2
+from .priors import OutsidePrior, choose, plausible
 from .segments import BoolArray, FloatArray, Sim2
 
 LOST = "lost"
@@ -166,8 +166,6 @@ class Tracker:
         self.est: _Estimate | None = None
         # LOST: top-group candidates of the last update with their recent qualities
         self.tracks: list[tuple[Candidate, list[float], _Estimate]] = []
-        # LOST: tracks of the last few updates no candidate continues (and updates missed)
-        self.lapsed: list[tuple[Candidate, list[float], _Estimate, int]] = []
         self.recent: list[_Estimate] = []  # LOST: the last search's candidates
         self.challenger: _Estimate | None = None  # TRACKING: a rival of the state
         self.fails = 0
@@ -181,7 +179,6 @@ class Tracker:
         self.state = LOST
         self.est = self.challenger = None
         self.tracks = []
-        self.lapsed = []
         self.recent = []
         self.fails = 0
         self.full_support = 0.0
@@ -257,7 +254,6 @@ class Tracker:
         self.state = LOST
         self.recent = []
         self.tracks = []
-        self.lapsed = []
         self.est = self.challenger = None
         self.fails = 0
         self.full_support = 0.0
@@ -319,7 +315,6 @@ class Tracker:
                     hist = prev_hist
                     break
             tracks.append((c, (hist + [c.quality])[-n:]))
-        self._lapse(group, anchor, path_m, t_s)
         self.tracks = [(c, h, _Estimate(c.x.copy(), c.cov.copy(), anchor.copy(), path_m, t_s))
                        for c, h in tracks]
         best = cands[0]
@@ -333,56 +328,15 @@ class Tracker:
         else:
             total = sum(hist_best)
             rivals = [sum(h) for c, h in tracks[1:] if distinct(c.x, best.x, self.mcfg)]
-            if outside is not None and outside.terms:
-                # a lapsed track is compared per update (it was present in fewer of them)
-                rivals += [total * r / (sum(hist_best) / len(hist_best)) for r in
-                           self._lapsed_rivals(best, outside, anchor, path_m, t_s)]
             status = "ambiguous" if any(r >= cfg.ambiguity_ratio * total for r in rivals) \
                 else "lock"
         if status != "lock":
             return self._decision(status, res, dets, dt)
         self.state = TRACKING
         self.tracks = []
-        self.lapsed = []
         self.full_support = best.support
         self.since_full = 0
         return self._accept(best, res, dets, anchor, path_m, t_s, dt)
-
-    def _lapse(self, group: list[Candidate], anchor: FloatArray, path_m: float,
-               t_s: float) -> None:
-        """Keep the tracks of the last `confirm_updates` - 1 updates that no candidate of
-        this update's top group continues (`lapsed`, with the updates they have missed)."""
-        cfg = self.cfg
-        old = [(c, h, e, 0) for c, h, e in self.tracks] + self.lapsed
-        kept = []
-        for c, h, e, missed in old:
-            if missed + 1 >= cfg.confirm_updates:
-                continue
-            prior = propagate(e, anchor, path_m, t_s, cfg)
-            if any(mahalanobis2(g, prior, self.mcfg) <= cfg.gate_chi2 for g in group):
-                continue  # continued (or re-found) in this update
-            kept.append((c, h, e, missed + 1))
-        self.lapsed = kept
-
-    def _lapsed_rivals(self, best: Candidate, outside: OutsidePrior, anchor: FloatArray,
-                       path_m: float, t_s: float) -> list[float]:
-        """With an outside prior deciding, the mean qualities of the lapsed tracks that
-        still rival `best`: distinct from it and not ruled out by the prior. The prior has
-        removed the twins that would otherwise have blocked a lock; a candidate the planes
-        liked as much a moment ago (the right one, missed by one search) must not be
-        forgotten in the same update, or a wrong one that happens to share the prior's
-        heading locks."""
-        log_ratio = math.log(self.cfg.prior_decisive_ratio)
-        d_best = prior_d2(outside, best, anchor)
-        out = []
-        for c, h, e, _ in self.lapsed:
-            moved = dataclasses.replace(c, x=propagate(e, anchor, path_m, t_s, self.cfg).x)
-            if not distinct(moved.x, best.x, self.mcfg):
-                continue
-            if 0.5 * (prior_d2(outside, moved, anchor) - d_best) >= log_ratio:
-                continue
-            out.append(sum(h) / len(h))
-        return out
 
     def _outside_choice(self, cands: list[Candidate], outside: OutsidePrior | None,
                         anchor: FloatArray) -> list[Candidate]:
