@@ -186,3 +186,9 @@ plane_matcher:
     index_step_m: 0.5
     # Model segments shorter than this are ignored (m). Default: 0.1. [ADVANCED]
     min_model_segment_m: 0.1
+
+    # ------------------------------------------------------------------ lock confirmation
+    # When lost, a lock also needs this many planes that came into view after its
+    # hypothesis was first seen to lie on its walls (predicted planes, not the ones it was
+    # found on; 0 = off). Default: 3.
+    confirm_new_planes: 3

@@ -239,6 +239,9 @@ PARAMS: tuple[ParamSpec, ...] = (
     _p("index_step_m", 0.5, "spacing of the model's spatial-index samples (m)", 0.05, 10.0),
     _p("min_model_segment_m", 0.1, "model segments shorter than this are ignored (m)",
        0.0, 10.0),
+    # lock confirmation
+    _p("confirm_new_planes", 3, "when lost: a lock also needs this many planes that came into "
+       "view after its hypothesis was first seen to be its inliers (0 = off)", 0, 1000),
 )
 
 
@@ -299,6 +302,7 @@ def configs_from_params(p: Mapping[str, Any]) -> Configs:
         fast_sigma_m=p["fast_sigma_m"],
         verify_every=p["verify_every"],
         fast_min_ratio=p["fast_min_ratio"],
+        confirm_new_planes=p["confirm_new_planes"],
     )
     model = ModelConfig(
         min_segment_length_m=p["min_model_segment_m"],

@@ -374,6 +374,73 @@ def rival(best: Candidate, others: tuple[Candidate, ...] | list[Candidate],
     return None
 
 
+def _plane_ids(dets: Detections) -> list[object]:
+    """A stable identity per detection: its key when the caller gives keys (the live plane
+    ids), otherwise its segment (rounded to 1 mm: the same plane in the same odom place)."""
+    if dets.keys:
+        return list(dets.keys)
+    return [tuple(np.round(s, 3).tolist()) for s in dets.segs]
+
+
+class LockEvidence:
+    """Evidence that a relocalization candidate has *predicted* planes, not only fitted the
+    ones it was found on (the lock's confirmation over new planes).
+
+    Re-matching the same planes a few times while standing or walking a metre is no new
+    evidence: a wrong place that fits a short stretch of corridor keeps fitting it. What
+    separates the right place from a look-alike is that planes which come into view
+    *later*, after VIO has carried the hypothesis along, still lie on its walls. Each
+    candidate of the top group is followed over the updates (`observe`): it continues a
+    followed hypothesis when it is not `distinct` from that hypothesis carried rigidly to
+    the new device position by VIO, c' = c + s R(yaw) (a' - a); the planes present when a
+    hypothesis was first seen are its base, and its `new planes` are the distinct planes
+    outside the base that it has explained as inliers since. A hypothesis not seen in an
+    update is forgotten."""
+
+    def __init__(self) -> None:
+        # followed hypotheses: (x, anchor, base plane ids, new plane ids explained)
+        self.followed: list[tuple[FloatArray, FloatArray, set[object], set[object]]] = []
+
+    def reset(self) -> None:
+        self.followed = []
+
+    def observe(self, cands: list[Candidate] | tuple[Candidate, ...], dets: Detections,
+                anchor: FloatArray, cfg: MatchConfig) -> list[int]:
+        """Follow the candidates of one update (anchored at `anchor`) over `dets`; returns
+        the number of new planes each has explained (0 for a hypothesis seen first now)."""
+        ids = _plane_ids(dets)
+        anchor = np.asarray(anchor, dtype=np.float64).reshape(2)
+        carried = [(_carry(x, a, anchor), base, new) for x, a, base, new in self.followed]
+        out: list[int] = []
+        nxt = []
+        used: set[int] = set()
+        for c in cands:
+            j = next((k for k, (xp, _, _) in enumerate(carried)
+                      if k not in used and not distinct(xp, c.x, cfg)), None)
+            if j is None:
+                base, new = set(ids), set()
+            else:
+                used.add(j)
+                base, new = carried[j][1], set(carried[j][2])
+                new |= {ids[i] for i in np.flatnonzero(np.asarray(c.assoc) >= 0)
+                        if i < len(ids)} - base
+            nxt.append((c.x.copy(), anchor.copy(), base, new))
+            out.append(len(new))
+        self.followed = nxt
+        return out
+
+
+def _carry(x: FloatArray, a0: FloatArray, a1: FloatArray) -> FloatArray:
+    """Anchored parameters x about a0 moved to the anchor a1 (the same transform)."""
+    s = math.exp(float(x[3]))
+    c, sn = math.cos(float(x[2])), math.sin(float(x[2]))
+    d = a1 - a0
+    out = np.asarray(x, dtype=np.float64).copy()
+    out[0] += s * (c * d[0] - sn * d[1])
+    out[1] += s * (sn * d[0] + c * d[1])
+    return out
+
+
 def mahalanobis2(c: Candidate, prior: Prior, cfg: MatchConfig) -> float:
     """Squared Mahalanobis distance of a candidate from the prior over the free
     parameters: d^2 = dx^T (Sigma_match + P)^-1 dx (yaw difference wrapped); directions the

@@ -37,6 +37,7 @@ import numpy as np
 from .matcher import (
     Candidate,
     Detections,
+    LockEvidence,
     MatchConfig,
     MatchResult,
     Prior,
@@ -78,6 +79,10 @@ class TrackerConfig:
     fast_min_ratio: float = 0.7
     """A fast result whose support falls below this fraction of the last full match's is
     not trusted: the full local search runs in the same update."""
+    confirm_new_planes: int = 3
+    """When lost, a lock also needs this many planes that came into view after its
+    hypothesis was first seen to be its inliers (`LockEvidence`: predicted, not only
+    fitted; 0 = off)."""
 
 
 @dataclass
@@ -158,6 +163,7 @@ class Tracker:
         self.since_full = 0  # tracking updates since the last full local search
         self.full_support = 0.0  # support of the last full local search's accepted match
         self.last_result: MatchResult | None = None
+        self.evidence = LockEvidence()  # LOST: new planes each top candidate has explained
 
     def reset(self) -> None:
         """Forget everything (e.g. the map changed)."""
@@ -167,6 +173,7 @@ class Tracker:
         self.recent = []
         self.fails = 0
         self.full_support = 0.0
+        self.evidence.reset()
 
     def prior(self, anchor: FloatArray, path_m: float, t_s: float) -> Prior | None:
         """The propagated state at `anchor`, or None when LOST."""
@@ -229,6 +236,7 @@ class Tracker:
         self.state = LOST
         self.recent = []
         self.tracks = []
+        self.evidence.reset()
         self.est = self.challenger = None
         self.fails = 0
         self.full_support = 0.0
@@ -271,9 +279,11 @@ class Tracker:
         cands = list(res.candidates)
         if not cands:
             self.tracks = []
+            self.evidence.reset()
             return self._decision("no_match", res, dets, dt)
         q_best = cands[0].quality
         group = [c for c in cands if c.quality >= cfg.ambiguity_ratio * q_best]
+        new_planes = self.evidence.observe(group, dets, anchor, self.mcfg)[0]
         n = cfg.confirm_updates
         tracks: list[tuple[Candidate, list[float]]] = []
         for c in group:
@@ -292,7 +302,7 @@ class Tracker:
         hist_best = tracks[0][1]
         if rival(best, cands, cfg.ambiguity_ratio, self.mcfg) is not None:
             status = "ambiguous"
-        elif len(hist_best) < n:
+        elif len(hist_best) < n or new_planes < cfg.confirm_new_planes:
             status = "confirming"
         else:
             total = sum(hist_best)
