@@ -412,7 +412,7 @@ class LockEvidence:
         anchor = np.asarray(anchor, dtype=np.float64).reshape(2)
         carried = [(_carry(x, a, anchor), base, new) for x, a, base, new in self.followed]
         out: list[int] = []
-        nxt = []
+        nxt: list[tuple[FloatArray, FloatArray, set[object], set[object]]] = []
         used: set[int] = set()
         for c in cands:
             j = next((k for k, (xp, _, _) in enumerate(carried)
