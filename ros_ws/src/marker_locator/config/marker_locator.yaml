@@ -65,8 +65,9 @@ marker_locator:
     # External headings older than this are not used, seconds (0 .. 60). Default: 1.0.
     # [ADVANCED]
     heading_max_age_s: 1.0
-    # Carry the last unambiguous tag heading with the gyro (a small heading filter) to
-    # resolve later ambiguous views and, in auto, to fuse with the tags' heading.
+    # The heading tracker: carry the confident tag headings by /vio/odom's rotation or the
+    # bias-corrected gyro (a small Kalman filter that learns the gyro bias) to resolve
+    # later ambiguous views and, in auto, to fuse with the tags' heading.
     # Default: true.
     track_heading: true
     # How long after its last update a carried heading is used, seconds (0 .. 3600).

@@ -333,9 +333,15 @@ def _walk_row(bag: Path, values: dict[str, Any], net: DistanceNet | None, vio: b
         return {"fixes": 0.0}
     err = np.array([float(np.hypot(*e)) for e, _ in rows])
     nees = np.array([float(e @ np.linalg.solve(c, e)) for e, c in rows])
+    r3 = [(e, c) for mm, e, c in rec.fixes3 if mm == method]
+    nees_yaw = np.array([float(e[2] ** 2 / c[2, 2]) for e, c in r3])
+    nees3 = np.array([float(e @ np.linalg.solve(c, e)) for e, c in r3])
+    yaw_err = np.degrees([float(e[2]) for e, _ in r3])
     return {"fixes": float(len(rows)), "rmse_m": _rmse(err.tolist()), "max_m": float(err.max()),
             "median_m": float(np.median(err)), "nees_xy": float(np.mean(nees)),
-            "in_95pct": float(np.mean(nees <= 5.991))}
+            "in_95pct": float(np.mean(nees <= 5.991)),
+            "yaw_rmse_deg": float(np.sqrt(np.mean(yaw_err ** 2))),
+            "nees_yaw": float(np.mean(nees_yaw)), "nees_xy_yaw": float(np.mean(nees3))}
 
 
 def bench_walks(work: Path, values: dict[str, Any], net: DistanceNet | None,
@@ -368,9 +374,11 @@ def bench_walks(work: Path, values: dict[str, Any], net: DistanceNet | None,
         groups.append(("recordings", [Path(b) / "input" for b in bags]))
     out: dict[str, Any] = {}
     print(f"\n5. walks: the node's configuration, /marker_locator/fix ({method}) against the "
-          "truth; NEES = mean x/y NEES (2 is right)")
+          "truth; NEES = mean x/y NEES (2 is right), then heading RMSE, mean yaw NEES (1) "
+          "and mean x/y/yaw NEES (3) of the published covariance")
     print(f"{'group':10s} {'recording':22s} {'vio':>5s} {'fixes':>6s} {'rmse_m':>7s} "
-          f"{'max_m':>7s} {'med_m':>7s} {'NEES':>6s} {'in 95%':>7s}")
+          f"{'max_m':>7s} {'med_m':>7s} {'NEES':>6s} {'in 95%':>7s} {'yaw_deg':>7s} "
+          f"{'NEESyaw':>7s} {'NEES3':>7s}")
     for group, paths in groups:
         for vio in (True, False):
             got = []
@@ -384,7 +392,9 @@ def bench_walks(work: Path, values: dict[str, Any], net: DistanceNet | None,
                 got.append(r)
                 print(f"{group:10s} {name:22s} {'yes' if vio else 'no':>5s} {int(r['fixes']):6d} "
                       f"{r['rmse_m']:7.3f} {r['max_m']:7.3f} {r['median_m']:7.3f} "
-                      f"{r['nees_xy']:6.2f} {100 * r['in_95pct']:6.0f}%", flush=True)
+                      f"{r['nees_xy']:6.2f} {100 * r['in_95pct']:6.0f}% "
+                      f"{r['yaw_rmse_deg']:7.2f} {r['nees_yaw']:7.2f} {r['nees_xy_yaw']:7.1f}",
+                      flush=True)
             if len(got) > 1:
                 rm = [g["rmse_m"] for g in got]
                 ne = [g["nees_xy"] for g in got]

@@ -68,6 +68,8 @@ class Records:
     yaw_seq: list[tuple[int, int, tuple[int, ...], float]] = field(default_factory=list)
     # per fix: method, horizontal error (2), horizontal covariance (2x2), distance, angle
     fixes: list[tuple[str, FloatArray, FloatArray, float, float]] = field(default_factory=list)
+    # per fix: method, (x, y, yaw) error, its published (x, y, yaw) covariance (3x3)
+    fixes3: list[tuple[str, FloatArray, FloatArray]] = field(default_factory=list)
     refused: dict[str, int] = field(default_factory=dict)
     frames: int = 0
 
@@ -132,6 +134,11 @@ def _collect_one(bag: str | os.PathLike[str], loc: MarkerLocator, rec: Records,
                 rec.yaw_z.append(dy / s)
         for m, f in res.fixes.items():
             e = (f.p_base - p_base)[0:2]
+            # heading of base_link's x axis (the yaw the message's quaternion carries)
+            dyaw = math.atan2(f.r_map_base[1, 0], f.r_map_base[0, 0]) - \
+                math.atan2(r_mb[1, 0], r_mb[0, 0])
+            e3 = np.array([e[0], e[1], math.atan2(math.sin(dyaw), math.cos(dyaw))])
+            rec.fixes3.append((m, e3, f.cov[np.ix_([0, 1, 5], [0, 1, 5])].copy()))
             rec.fixes.append((m, e, f.cov[0:2, 0:2].copy(),
                               f.distances_m[0] if f.distances_m else math.nan,
                               f.angles_rad[0] if f.angles_rad else math.nan))

@@ -3,7 +3,8 @@
 Inputs: camera frames (`/camera/image/compressed`, JPEG/PNG, or raw `/camera/image`:
 mono8 / bgr8 / rgb8) with `/camera/camera_info`; `/imu/data` (gravity, gyro, optional
 orientation); the marker table `/map/markers` (latched, from map_server); optionally
-`/pdr/odom` for its heading. Output: `/marker_locator/fix`, the base_link pose in `map`
+`/pdr/odom` for its heading; optionally `/vio/odom`, whose rotation between frames carries
+the heading tracker's heading. Output: `/marker_locator/fix`, the base_link pose in `map`
 from one frame's tags, with a covariance from the calibrated error model.
 
 All the work is done by `locator.MarkerLocator` (the same object `marker samples` and the
@@ -88,8 +89,9 @@ PARAMS: tuple[ParamSpec, ...] = (
               "(deg)", min=0.01, max=180.0),
     ParamSpec("heading_max_age_s", 1.0, "external headings older than this are not used (s)",
               min=0.0, max=60.0),
-    ParamSpec("track_heading", True, "carry the last unambiguous tag heading with the gyro "
-              "to resolve later ambiguous views"),
+    ParamSpec("track_heading", True, "the heading tracker: carry the confident tag "
+              "headings by /vio/odom or the bias-corrected gyro (a Kalman filter that learns "
+              "the gyro bias)"),
     ParamSpec("track_max_age_s", 60.0, "how long a carried heading is used (s)", min=0.0,
               max=3600.0),
     ParamSpec("track_gyro_noise_deg_per_sqrt_s", 0.01, "the tracker's gyro angle random "
