@@ -136,6 +136,10 @@ PARAMS: tuple[ParamSpec, ...] = (
 )
 
 
+def _order(s: ImuSample | VioSample) -> tuple[int, int]:
+    return (s.stamp_ns, 1 if isinstance(s, VioSample) else 0)
+
+
 def locator_config(cfg: Mapping[str, Any], cov: CovarianceModel) -> LocatorConfig:
     """The pipeline's configuration from the node's parameters (and the calibration's
     pixel noise); raises IndoorlocError for a bad combination."""
@@ -218,6 +222,7 @@ class MarkerLocatorComponent(Component):
         # IMU and VIO samples received, not yet applied (stamp order)
         self._imu: deque[ImuSample | VioSample] = deque()
         self._last_imu_ns: int | None = None
+        self._last_vio_ns: int | None = None
         self._waiting: list[Frame] = []  # frames waiting for their IMU context
 
     # ---------------------------------------------------------------- helpers
@@ -276,6 +281,7 @@ class MarkerLocatorComponent(Component):
                               "finite quaternion (counted as bad_vio)")
                     return []
                 self._queue(v)
+                self._last_vio_ns = max(self._last_vio_ns or v.stamp_ns, v.stamp_ns)
                 return self._pump(stamp_ns)
             if topic == MARKERS_TOPIC:
                 self._on_markers(msg)
@@ -312,10 +318,15 @@ class MarkerLocatorComponent(Component):
         the IMU samples in stamp order; apply the samples older than the lag window."""
         outs: list[Output] = []
         gap_ns = int(self.config["gravity_max_gap_s"] * 1e9)
+        vio_ns = int(self.config["track_vio_timeout_s"] * 1e9)
         while self._waiting:
             fr = self._waiting[0]
             imu_past = self._last_imu_ns is not None and self._last_imu_ns >= fr.stamp_ns
-            if not (imu_past or now_ns - fr.stamp_ns > gap_ns):
+            # with /vio/odom flowing, a frame also waits for a VIO pose at or after its
+            # stamp: the tracker's rotation then is that of stamp order, live as offline
+            vio_past = self._last_vio_ns is None or self._last_vio_ns >= fr.stamp_ns or \
+                fr.stamp_ns - self._last_vio_ns > vio_ns
+            if not ((imu_past and vio_past) or now_ns - fr.stamp_ns > gap_ns):
                 break
             while self._imu and self._imu[0].stamp_ns <= fr.stamp_ns:
                 self._apply(self._imu.popleft())
@@ -332,11 +343,12 @@ class MarkerLocatorComponent(Component):
         return outs
 
     def _queue(self, s: ImuSample | VioSample) -> None:
-        """Hold a sample until it is applied, keeping the buffer in stamp order."""
-        if not self._imu or s.stamp_ns >= self._imu[-1].stamp_ns:
+        """Hold a sample until it is applied, keeping the buffer in stamp order (an IMU
+        sample before a VIO pose of the same stamp, whatever order they arrived in)."""
+        if not self._imu or _order(s) >= _order(self._imu[-1]):
             self._imu.append(s)
         else:
-            self._imu = deque(sorted([*self._imu, s], key=lambda x: x.stamp_ns))
+            self._imu = deque(sorted([*self._imu, s], key=_order))
 
     def _apply(self, s: ImuSample | VioSample) -> None:
         if isinstance(s, VioSample):
