@@ -3,7 +3,8 @@
 Inputs: camera frames (`/camera/image/compressed`, JPEG/PNG, or raw `/camera/image`:
 mono8 / bgr8 / rgb8) with `/camera/camera_info`; `/imu/data` (gravity, gyro, optional
 orientation); the marker table `/map/markers` (latched, from map_server); optionally
-`/pdr/odom` for its heading. Output: `/marker_locator/fix`, the base_link pose in `map`
+`/pdr/odom` for its heading; optionally `/vio/odom`, whose rotation between frames carries
+the heading tracker's heading. Output: `/marker_locator/fix`, the base_link pose in `map`
 from one frame's tags, with a covariance from the calibrated error model.
 
 All the work is done by `locator.MarkerLocator` (the same object `marker samples` and the
@@ -88,8 +89,9 @@ PARAMS: tuple[ParamSpec, ...] = (
               "(deg)", min=0.01, max=180.0),
     ParamSpec("heading_max_age_s", 1.0, "external headings older than this are not used (s)",
               min=0.0, max=60.0),
-    ParamSpec("track_heading", True, "carry the last unambiguous tag heading with the gyro "
-              "to resolve later ambiguous views"),
+    ParamSpec("track_heading", True, "the heading tracker: carry the confident tag "
+              "headings by /vio/odom or the bias-corrected gyro (a Kalman filter that learns "
+              "the gyro bias)"),
     ParamSpec("track_max_age_s", 60.0, "how long a carried heading is used (s)", min=0.0,
               max=3600.0),
     ParamSpec("track_gyro_noise_deg_per_sqrt_s", 0.01, "the tracker's gyro angle random "
@@ -132,6 +134,10 @@ PARAMS: tuple[ParamSpec, ...] = (
               min=1, max=10000),
     ParamSpec("frame_id", "map", "frame of the published fix", read_only=True),
 )
+
+
+def _order(s: ImuSample | VioSample) -> tuple[int, int]:
+    return (s.stamp_ns, 1 if isinstance(s, VioSample) else 0)
 
 
 def locator_config(cfg: Mapping[str, Any], cov: CovarianceModel) -> LocatorConfig:
@@ -216,6 +222,7 @@ class MarkerLocatorComponent(Component):
         # IMU and VIO samples received, not yet applied (stamp order)
         self._imu: deque[ImuSample | VioSample] = deque()
         self._last_imu_ns: int | None = None
+        self._last_vio_ns: int | None = None
         self._waiting: list[Frame] = []  # frames waiting for their IMU context
 
     # ---------------------------------------------------------------- helpers
@@ -274,6 +281,7 @@ class MarkerLocatorComponent(Component):
                               "finite quaternion (counted as bad_vio)")
                     return []
                 self._queue(v)
+                self._last_vio_ns = max(self._last_vio_ns or v.stamp_ns, v.stamp_ns)
                 return self._pump(stamp_ns)
             if topic == MARKERS_TOPIC:
                 self._on_markers(msg)
@@ -310,10 +318,15 @@ class MarkerLocatorComponent(Component):
         the IMU samples in stamp order; apply the samples older than the lag window."""
         outs: list[Output] = []
         gap_ns = int(self.config["gravity_max_gap_s"] * 1e9)
+        vio_ns = int(self.config["track_vio_timeout_s"] * 1e9)
         while self._waiting:
             fr = self._waiting[0]
             imu_past = self._last_imu_ns is not None and self._last_imu_ns >= fr.stamp_ns
-            if not (imu_past or now_ns - fr.stamp_ns > gap_ns):
+            # with /vio/odom flowing, a frame also waits for a VIO pose at or after its
+            # stamp: the tracker's rotation then is that of stamp order, live as offline
+            vio_past = self._last_vio_ns is None or self._last_vio_ns >= fr.stamp_ns or \
+                fr.stamp_ns - self._last_vio_ns > vio_ns
+            if not ((imu_past and vio_past) or now_ns - fr.stamp_ns > gap_ns):
                 break
             while self._imu and self._imu[0].stamp_ns <= fr.stamp_ns:
                 self._apply(self._imu.popleft())
@@ -330,11 +343,12 @@ class MarkerLocatorComponent(Component):
         return outs
 
     def _queue(self, s: ImuSample | VioSample) -> None:
-        """Hold a sample until it is applied, keeping the buffer in stamp order."""
-        if not self._imu or s.stamp_ns >= self._imu[-1].stamp_ns:
+        """Hold a sample until it is applied, keeping the buffer in stamp order (an IMU
+        sample before a VIO pose of the same stamp, whatever order they arrived in)."""
+        if not self._imu or _order(s) >= _order(self._imu[-1]):
             self._imu.append(s)
         else:
-            self._imu = deque(sorted([*self._imu, s], key=lambda x: x.stamp_ns))
+            self._imu = deque(sorted([*self._imu, s], key=_order))
 
     def _apply(self, s: ImuSample | VioSample) -> None:
         if isinstance(s, VioSample):
