@@ -3,7 +3,7 @@ every absolute fix.
 
 State (all in `map`):
 
-    x = [p_x, p_y, theta, delta, b_L, mu, b_x, b_y, v_x, v_y]
+    x = [p_x, p_y, theta, delta, b_L, mu, b_x, b_y, v_x, v_y, m_x, m_y, m_yaw]
 
 * p: the device (base_link) position (m);
 * theta: yaw of the map <- odom rotation (rad): device yaw in map = yaw_vio + theta, and
@@ -19,7 +19,12 @@ State (all in `map`):
 * v = (v_x, v_y): VIO's slowly varying error per metre walked (m/m): a scale error and
   slow drift make VIO's displacements off by a vector that changes over tens of metres,
   not by white noise; learnt while fixes come, it keeps correcting the displacements
-  between them. Gauss-Markov like b (tau_v, steady-state sigma s_v).
+  between them. Gauss-Markov like b (tau_v, steady-state sigma s_v);
+* m = (m_x, m_y), m_yaw: the marker locator's slowly varying error: its heading comes from
+  a tracker that carries the last confident tag heading with a biased gyro, so its fixes
+  are off by a heading offset m_yaw for tens of seconds, and their positions by g m_yaw
+  (g = cov(p, yaw) / var(yaw) of the fix itself, the lever arm), plus a small position
+  offset m. Gauss-Markov like b (tau_m, s_m, s_myaw).
 
 Prediction (the motion model) comes from whichever input covers the time:
 
@@ -49,9 +54,14 @@ Measurements (each is a filterpy EKF update, Joseph form):
 
 * absolute fixes (`/plane_matcher/fix`, `/marker_locator/fix`, `/relocalization/fix`):
   z = [x, y] (+ yaw when given with a finite variance), h = [p_x, p_y, yaw_vio + theta]
-  (or yaw_pdr + delta without VIO), plus b for the plane matcher's; each gated by its
-  own Mahalanobis threshold d^2 = y' S^-1 y <= chi2.ppf(gate_prob, dim z); a fix that
-  arrives late is moved to now by the filter's own motion since its stamp;
+  (or yaw_pdr + delta without VIO), plus the source's bias states (b for the plane
+  matcher's; m + g m_yaw, yaw + m_yaw for the marker locator's); R is the fix's full
+  (x, y, yaw) covariance with its cross terms; each gated by its own Mahalanobis
+  threshold d^2 = y' S^-1 y <= chi2.ppf(gate_prob, dim z), an accepted one Huber-weighted
+  (R inflated until d^2 meets chi2.ppf(fix_robust_prob, dim z)); the per-source adaptive
+  R scale follows accepted fixes only; re-acquisition needs an independent source or
+  VIO-carried motion and keeps theta; a fix that arrives late is moved to now by the
+  filter's own motion since its stamp;
 * PDR calibration, per step while VIO covered the step's interval (it does not move p):
 
       z = [L_k, psi_k, psi_k]
