@@ -268,6 +268,16 @@ CHECKPOINT_SPACING_M = 3.35
 CHECKPOINT_COUNT = 32
 
 
+def _door_niche(x: float) -> Feature:
+    """A door niche of the corridor buildings: 1.0 m wide, 0.2 m deep, centred at x."""
+    return Feature("recess", x, 1.0, 0.2)
+
+
+def _pillar(x: float) -> Feature:
+    """An engaged pillar of the corridor buildings: 0.5 m wide, 0.3 m deep, centred at x."""
+    return Feature("pillar", x, 0.5, 0.3)
+
+
 def corridor_loop() -> Building:
     """The seed paper's closed-loop corridor: a 3.2 m wide ring around a block of rooms,
     45 m x 15 m overall, whose centreline loop is 107.2 m = 32 checkpoints x 3.35 m.
@@ -279,14 +289,7 @@ def corridor_loop() -> Building:
     w = CORRIDOR_WIDTH_M
     ox, oy = CORRIDOR_OUTER
     ix0, iy0, ix1, iy1 = w, w, ox - w, oy - w  # inner block
-    door = 1.0
-    niche = 0.2
-
-    def rec(x: float) -> Feature:
-        return Feature("recess", x, door, niche)
-
-    def pil(x: float) -> Feature:
-        return Feature("pillar", x, 0.5, 0.3)
+    rec, pil = _door_niche, _pillar
 
     segs: list[tuple[float, float, float, float]] = []
     # outer south wall, corridor to the north (+y); distances from x = 0
@@ -585,11 +588,7 @@ def corridor_symmetric() -> Building:
     ix0, iy0, ix1 = w, w, ox - w  # inner block x in [3, 37], y in [3, 13]
     iy1 = oy - w
 
-    def rec(x: float) -> Feature:
-        return Feature("recess", x, 1.0, 0.2)
-
-    def pil(x: float) -> Feature:
-        return Feature("pillar", x, 0.5, 0.3)
+    rec, pil = _door_niche, _pillar
 
     half: list[tuple[float, float, float, float]] = []
     # outer south wall (its twin: the outer north wall); distances from x = 0
