@@ -588,9 +588,8 @@ def fused_at_source_stamps(
     se = np.asarray(source_err_m, dtype=np.float64)[both]
 
     def stats(e: FloatArray) -> dict[str, float | None]:
-        if e.size == 0:
-            return {"rmse": None, "max": None}
-        return {"rmse": float(np.sqrt(np.mean(e * e))), "max": float(e.max())}
+        full = error_stats(e)
+        return {"rmse": full["rmse"], "max": full["max"]}
 
     f, s = stats(fe), stats(se)
 
