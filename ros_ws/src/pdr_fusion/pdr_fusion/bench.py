@@ -251,6 +251,19 @@ def _score(sub: Subset, bag: Path, comps: list[Any], out: Path, path_m: float | 
     return row
 
 
+def simulator_fingerprint() -> str:
+    """SHA-256 over the simulator's sources (`indoorloc_core.sim`, every .py file in name
+    order): a kept recording is reused only if it was made by the same simulator."""
+    import hashlib
+
+    from indoorloc_core import sim as sim_pkg
+
+    digest = hashlib.sha256()
+    for path in sorted(Path(sim_pkg.__file__).parent.glob("*.py")):
+        digest.update(path.name.encode() + b"\0" + path.read_bytes())
+    return digest.hexdigest()
+
+
 def _simulate(scenario: str, seed: int, out: Path, duration_s: float | None,
               nominal: bool = False) -> dict[str, Any]:
     """The recording of (scenario, seed) with images, with the sensor figures drawn per seed
@@ -259,14 +272,16 @@ def _simulate(scenario: str, seed: int, out: Path, duration_s: float | None,
 
     tag = out / (f"{scenario}_s{seed}" + ("" if duration_s is None else f"_{duration_s:.0f}s")
                  + ("_nominal" if nominal else ""))
-    info = tag / "scenario.json"
-    if info.is_file():
-        _say(f"  {scenario} seed {seed}: reusing {tag} (delete it after a simulator change)")
+    info, stamp = tag / "scenario.json", tag / "simulator.sha256"
+    fingerprint = simulator_fingerprint()
+    if info.is_file() and stamp.is_file() and stamp.read_text().strip() == fingerprint:
+        _say(f"  {scenario} seed {seed}: reusing {tag} (same simulator sources)")
         return {"dir": tag, **json.loads(info.read_text())["summary"]}
     _say(f"  simulating {scenario} seed {seed} ...")
     c0 = time.process_time()
     summary = sim.run(scenario, seed, tag, overwrite=True, images=True, duration_s=duration_s,
                       sensor_draws=not nominal)
+    stamp.write_text(fingerprint + "\n")
     _say(f"  simulated {scenario} seed {seed} ({time.process_time() - c0:.0f} s CPU)")
     return {"dir": tag, **summary}
 

@@ -175,3 +175,28 @@ def test_plan_runs_expensive_subsets_on_the_first_seed_of_each_group() -> None:
         (0, ["all"], bench.QUICK_DURATION_S), (10, ["all"], bench.QUICK_DURATION_S)]
     jobs, _ = bench.plan_jobs(_args(seeds=[7]), ["corridor_loop"])
     assert [j["group"] for j in jobs] == ["OTHER"]
+
+
+# --------------------------------------------------------------------------- recording cache
+def test_a_kept_recording_is_reused_only_from_the_same_simulator(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from indoorloc_core.sim import scenario as sim
+
+    made: list[Path] = []
+
+    def fake_run(scenario: str, seed: int, tag: Path, **_: Any) -> dict[str, Any]:
+        made.append(tag)
+        tag.mkdir(parents=True, exist_ok=True)
+        summary = {"duration_s": 1.0}
+        (tag / "scenario.json").write_text(bench.json.dumps({"summary": summary}))
+        return summary
+
+    monkeypatch.setattr(sim, "run", fake_run)
+    first = bench._simulate("office", 3, tmp_path, None)
+    assert len(made) == 1 and first["duration_s"] == 1.0
+    bench._simulate("office", 3, tmp_path, None)
+    assert len(made) == 1  # same simulator sources: reused
+    (Path(first["dir"]) / "simulator.sha256").write_text("another simulator\n")
+    bench._simulate("office", 3, tmp_path, None)
+    assert len(made) == 2  # made by other sources: simulated again
+    assert len(bench.simulator_fingerprint()) == 64
