@@ -6,10 +6,14 @@ sessions 1-2 and walks with seed 1):
 - photo sessions 101, 102, 103: 800 photos each, 1.5-11 m, 0-78 deg from the tag's normal;
 - walks: `corridor_loop` seed 101 (one lap), `office` seeds 101 and 102.
 
-Steps: simulate, `samples` from all six recordings, `train` the default network
+Covariance calibration data (issue 13): the simulator's TUNING walks with their per-seed
+sensor draws, as `./indoorloc sim` makes them: `office` seeds 0, 1, 2 and `corridor_loop`
+seeds 0, 1, 2 (one lap); `bench fusion` and `bench markers` report these seeds as TUNING.
+
+Steps: simulate, `samples` from the six training recordings, `train` the default network
 (target pinhole_log_ratio) and the paper's direct regression (size_ratio, for the
-benchmark's comparison), then `calibrate` the covariance model on all six with the new
-default network. Writes models/default_mlp.json, models/direct_mlp.json and
+benchmark's comparison), then `calibrate` the covariance model on the six calibration walks
+with the new default network. Writes models/default_mlp.json, models/direct_mlp.json and
 models/covariance.json (the package's, unless `out_dir` is given)."""
 
 from __future__ import annotations
@@ -29,6 +33,8 @@ from .train import TrainConfig, train_network
 
 PHOTO_SEEDS = (101, 102, 103)
 WALKS = (("corridor_loop", 101, 1), ("office", 101, None), ("office", 102, None))
+CALIBRATION_WALKS = tuple((name, seed, loops) for seed in (0, 1, 2)
+                          for name, loops in (("office", None), ("corridor_loop", 1)))
 
 
 def build_default(work: Path, out_dir: Path | None = None,
@@ -70,12 +76,19 @@ def build_default(work: Path, out_dir: Path | None = None,
             f"(pinhole {rep.pinhole_validation_rmse_m:.3f} m), {rep.samples} samples")
         if fname == "default_mlp.json":
             default_net = net
+    calib: list[Path] = []
+    for name, seed, loops in CALIBRATION_WALKS:
+        d = work / f"calibration_{name}_{seed}"
+        if not (d / "input").exists():
+            log(f"default-model: simulating {name} seed {seed} (sensor figures drawn)")
+            scenario.run(name, seed, d, overwrite=True, loops=loops, sensor_draws=True)
+        calib.append(d / "input")
     start = CovarianceModel()
     values["method"] = "mlp"
     make = default_make_locator(locator_config(values, start), default_net,
                                 lambda b: load_markers(Path(b).parent / "markers.csv"))
-    model, report = calibrate([str(b) for b in bags], make, start,
+    model, report = calibrate([str(b) for b in calib], make, start,
                               progress=lambda s: log(f"default-model: calibrate: {s}"))
-    model = replace(model, info={**model.info, "bags": [b.parent.name for b in bags]})
+    model = replace(model, info={**model.info, "bags": [b.parent.name for b in calib]})
     model.save(models / "covariance.json")
     log(f"default-model: covariance.json: {report}")

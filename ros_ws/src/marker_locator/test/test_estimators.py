@@ -148,6 +148,23 @@ def test_packaged_default_model_loads() -> None:
     assert net.info.get("trainer") == "sklearn.neural_network.MLPRegressor"
 
 
+def test_default_model_calibrates_on_the_walks_the_packaged_calibration_used() -> None:
+    """`marker default-model` rebuilds models/covariance.json from CALIBRATION_WALKS: the
+    simulator's tuning walks (office and corridor_loop seeds 0-2) the packaged file records,
+    not the network's training data (seeds 101-103)."""
+    import re
+
+    from marker_locator import default_model
+    from marker_locator.fixes import CovarianceModel
+
+    packaged = CovarianceModel.load().info["bags"]
+    walks = {(m.group(1), int(m.group(2)))
+             for m in (re.search(r"(office|corridor_loop)_(\d+)/input$", b) for b in packaged)
+             if m}
+    assert len(walks) == len(packaged)
+    assert walks == {(name, seed) for name, seed, _ in default_model.CALIBRATION_WALKS}
+
+
 def test_bad_calibration_files_are_one_line_model_errors(tmp_path: Path) -> None:
     """The covariance calibration loads through the same reader as the network: a missing,
     undecodable or non-JSON file is a ModelError naming it (an undecodable one used to
