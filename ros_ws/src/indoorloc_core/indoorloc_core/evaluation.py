@@ -64,6 +64,10 @@ BASELINE_KEY = "raw_vio"
 #: the 95 % quantile of chi-square with 2 degrees of freedom, -2 ln(0.05): a consistent
 #: 2D position covariance has 95 % of its NEES values below it
 CHI2_2_95 = 5.991464547107979
+#: the same with 3 degrees of freedom, for the (x, y, yaw) NEES of a fix with a heading
+CHI2_3_95 = 7.814727903251178
+#: a fix whose yaw variance is at least this (rad^2; sigma ~ 180 deg) carries no heading
+YAW_UNKNOWN_RAD2 = math.pi ** 2
 FUSED_TOPIC = "/localization/odom"
 #: below this quaternion norm a sample's orientation is taken as invalid
 _MIN_QUAT_NORM = 1e-9
@@ -128,6 +132,7 @@ class PoseSeries:
     invalid: int
     frames: frozenset[str]
     cov_xy: FloatArray | None = None  # (N, 2, 2) x-y block of the pose covariance, if any
+    cov_yaw: FloatArray | None = None  # (N, 3): cov(x, yaw), cov(y, yaw), var(yaw), if any
 
 
 @dataclass(frozen=True)
@@ -159,6 +164,7 @@ class _PoseRows:
         self.stamps: list[int] = []
         self.rows: list[tuple[float, float, float, float, float, float, float]] = []
         self.covs: list[tuple[float, float, float, float]] = []
+        self.covs_yaw: list[tuple[float, float, float]] = []
         self.frames: set[str] = set()
 
     def add(self, msgtype: str, msg: Any) -> None:
@@ -166,6 +172,7 @@ class _PoseRows:
         if msgtype in (ODOMETRY, POSE_COV_STAMPED):
             c = msg.pose.covariance  # 6x6 row-major over (x, y, z, roll, pitch, yaw)
             self.covs.append((float(c[0]), float(c[1]), float(c[6]), float(c[7])))
+            self.covs_yaw.append((float(c[5]), float(c[11]), float(c[35])))
         self.stamps.append(stamp_to_ns(msg.header.stamp))
         self.rows.append(
             (
@@ -188,11 +195,12 @@ class _PoseRows:
         t, a, qn = t[ok], a[ok], qn[ok]
         order = np.argsort(t, kind="stable")
         quat = a[order, 3:] / qn[order, None]
-        cov = None
+        cov = cov_yaw = None
         if self.covs and len(self.covs) == len(self.rows):
             cov = np.asarray(self.covs, dtype=np.float64).reshape(-1, 2, 2)[ok][order]
+            cov_yaw = np.asarray(self.covs_yaw, dtype=np.float64).reshape(-1, 3)[ok][order]
         return PoseSeries(
-            t[order], a[order, :3], quat, int((~ok).sum()), frozenset(self.frames), cov
+            t[order], a[order, :3], quat, int((~ok).sum()), frozenset(self.frames), cov, cov_yaw
         )
 
 
@@ -461,6 +469,7 @@ def _empty_entry(spec_label: str, topic: str, kind: str, frame: str) -> dict[str
         "fix_rate_hz": None,
         "fix_error_m": None,
         "nees_position": None,
+        "nees_pose": None,
         "updates": None,
         "alignment": None,
         "note": None,
@@ -564,6 +573,43 @@ def position_nees(
         "bound_95": CHI2_2_95,
     }
     return entry, track.t_ns[use], nees
+
+
+def pose_nees(
+    track: Track2D, cov_xy: FloatArray, cov_yaw: FloatArray, truth: Track2D, st: Settings
+) -> dict[str, Any] | None:
+    """The (x, y, yaw) NEES of a covariance-carrying track at its own stamps, with the
+    position-yaw cross terms as published: e' P^-1 e, e = (x, y, yaw) error against the
+    truth sampled at the stamp (yaw wrapped), P the 3x3 (x, y, yaw) block (dimension 3:
+    mean 3 when right). Stamps whose yaw variance is not finite or at least
+    `YAW_UNKNOWN_RAD2` (a fix without a heading) are left out; stamps whose P is not
+    finite and positive definite are counted in `skipped`. None without any sample."""
+    g_xy, g_yaw, ok = sample_track(truth, track.t_ns, st.max_age_ns, st.interpolate)
+    p = np.zeros((track.size, 3, 3))
+    p[:, 0:2, 0:2] = np.asarray(cov_xy, dtype=np.float64).reshape(-1, 2, 2)
+    cy = np.asarray(cov_yaw, dtype=np.float64).reshape(-1, 3)
+    p[:, 0:2, 2] = p[:, 2, 0:2] = cy[:, 0:2]
+    p[:, 2, 2] = cy[:, 2]
+    p = 0.5 * (p + np.swapaxes(p, 1, 2))
+    with np.errstate(invalid="ignore"):
+        has_yaw = np.isfinite(cy[:, 2]) & (cy[:, 2] < YAW_UNKNOWN_RAD2)
+    use = ok & has_yaw
+    if not use.any():
+        return None
+    e = np.column_stack([track.xy[use] - g_xy[use], _wrap(track.yaw[use] - g_yaw[use])])
+    pu = p[use]
+    good = np.isfinite(pu).all(axis=(1, 2))
+    good[good] = np.all(np.linalg.eigvalsh(pu[good]) > 0.0, axis=1)
+    nees = np.einsum("ni,ni->n", e[good], np.linalg.solve(pu[good], e[good][:, :, None])[:, :, 0])
+    return {
+        "dim": 3,
+        "count": int(good.sum()),
+        "skipped": int((~good).sum()),
+        "mean": float(nees.mean()) if nees.size else None,
+        "median": float(np.median(nees)) if nees.size else None,
+        "in_95": float((nees <= CHI2_3_95).mean()) if nees.size else None,
+        "bound_95": CHI2_3_95,
+    }
 
 
 def rotate_cov_xy(cov_xy: FloatArray, yaw_rad: float) -> FloatArray:
@@ -811,6 +857,8 @@ def evaluate(
                 fix_t, fix_e = score_fixes(entry, track, truth, st)
             if s.cov_xy is not None:
                 entry["nees_position"] = position_nees(track, s.cov_xy, truth, st)[0]
+                if spec.kind == "fix" and s.cov_yaw is not None:
+                    entry["nees_pose"] = pose_nees(track, s.cov_xy, s.cov_yaw, truth, st)
         err = np.full(truth.size, np.nan)
         c_err = np.full(ckpts.t_ns.size, np.nan)
         if track is not None:

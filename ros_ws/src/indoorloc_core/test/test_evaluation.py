@@ -579,6 +579,36 @@ def test_position_nees_of_fixes_and_odometry_against_a_hand_computation(
     assert "NEES" in format_table(m)
 
 
+def test_pose_nees_of_fixes_with_their_cross_terms_against_a_hand_computation(
+    tmp_path: Path,
+) -> None:
+    """(x, y, yaw) NEES with the published position-yaw cross terms; a fix whose yaw
+    variance says it has no heading is left out of it (but not of the position NEES)."""
+    rng = np.random.default_rng(12)
+    t, xy, yaw = walk(curved=True)
+    truth = write_bag(tmp_path / "in", truth_items(t, xy, yaw))
+    k = np.arange(0, t.size, 5)
+    a = rng.normal(size=(k.size, 3, 3))
+    p = a @ a.transpose(0, 2, 1) * 0.01 + np.eye(3) * 0.001
+    e = rng.normal(0.0, 0.1, (k.size, 3))
+    p[2, 2, 2], p[2, 0:2, 2], p[2, 2, 0:2] = 1e6, 0.0, 0.0  # no heading
+    items = []
+    for i, j in enumerate(k):
+        c = np.eye(6) * 0.01
+        c[np.ix_([0, 1, 5], [0, 1, 5])] = p[i]
+        items.append(("/marker_locator/fix", int(t[j]), msgs.pose_with_covariance_stamped(
+            int(t[j]), "map", (*(xy[j] + e[i, 0:2]), 0.0),
+            quat_from_yaw(float(yaw[j] + e[i, 2])), c)))
+    m = evaluate(write_bag(tmp_path / "out", items), truth)
+    keep = np.arange(k.size) != 2
+    ref = _hand_nees(e[keep], p[keep])
+    n = src(m, "/marker_locator/fix")["nees_pose"]
+    assert n["dim"] == 3 and n["count"] == keep.sum() and n["skipped"] == 0
+    assert n["mean"] == pytest.approx(ref.mean(), rel=1e-3)
+    assert n["in_95"] == pytest.approx(np.mean(ref <= 7.8147), abs=1e-4)
+    assert src(m, "/marker_locator/fix")["nees_position"]["count"] == k.size
+
+
 def test_pdr_odom_nees_turns_its_covariance_with_the_alignment(tmp_path: Path) -> None:
     t, xy, yaw = walk(curved=True)
     truth = write_bag(tmp_path / "in", truth_items(t, xy, yaw))

@@ -26,6 +26,11 @@ Fitted, in this order (`CovarianceModel` documents the model):
 5. tag_yaw_corr: the correlation of the normalised heading errors of successive views of
    the same tags (`fit_tag_yaw_corr`): the share of a tag heading's variance the heading
    tracker treats as shared between views (its state c) rather than white.
+6. lateral (l0, l1): replayed with the model of steps 1-5 and no lateral term, the
+   horizontal position error of each pinhole / mlp fix left once its heading error is
+   known, r = e_xy - C_xy,yaw e_yaw / C_yaw,yaw, taken across the line of sight (the
+   direction of C_xy,yaw) (`fit_lateral`): maximum likelihood of
+   r ~ N(0, v_i + (l0 + l1 d_i)^2), v_i the conditional variance the fix already claims.
 
 `validation` then reports, per method, the fraction of horizontal errors inside the
 fix's 1-sigma and 2-sigma (95 %) ellipses (ideal: 39 % and 95 %)."""
@@ -219,13 +224,63 @@ def calibrate(bags: Sequence[str | os.PathLike[str]],
     corr = fit_tag_yaw_corr(rec)
     model = replace(model, radial=radial, yaw_scale=yaw_scale, pose_scale=pose_scale,
                     frontal_yaw_sigma_deg=frontal,
-                    tag_yaw_corr=model.tag_yaw_corr if corr is None else corr)
-    say("pass 3: validation")
+                    tag_yaw_corr=model.tag_yaw_corr if corr is None else corr,
+                    lateral=(0.0, 0.0))
+    say("pass 3: lateral error")
+    rec = collect(bags, lambda b: make_locator(b, model))
+    lateral = fit_lateral(rec)
+    if lateral is not None:
+        model = replace(model, lateral=lateral)
+    say("pass 4: validation")
     rec = collect(bags, lambda b: make_locator(b, model))
     report = {"frames": rec.frames, "tags": len(rec.corner_err_px) // 8,
               "corner_sigma_px": round(corner, 4), "corner_fit_sigma_px": round(fit, 4),
+              "lateral_m": [round(v, 5) for v in model.lateral],
               "validation": validation(rec)}
     return replace(model, info={"bags": [str(b) for b in bags], **report}), report
+
+
+def lateral_residuals(rec: Records, outlier_m: float = 1.0
+                      ) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Per pinhole / mlp fix with a heading: (r, v, d) of step 6 of the module doc, the
+    lateral error left once the heading error is known, the variance the fix claims for it
+    and the first tag's distance; |r| >= `outlier_m` (a wrong tag, a wrong mode) left out."""
+    r_out, v_out, d_out = [], [], []
+    for (m, _, _, d, _), (m3, e3, c3) in zip(rec.fixes, rec.fixes3, strict=True):
+        if m != m3 or m not in ("pinhole", "mlp") or not math.isfinite(d):
+            continue
+        c_py = c3[0:2, 2]
+        n = float(np.linalg.norm(c_py))
+        if not (c3[2, 2] > 0.0 and n > 0.0):
+            continue
+        u = c_py / n  # d p / d yaw: across the line of sight
+        r = float(u @ (e3[0:2] - c_py * e3[2] / c3[2, 2]))
+        v = float(u @ (c3[0:2, 0:2] - np.outer(c_py, c_py) / c3[2, 2]) @ u)
+        if abs(r) < outlier_m:
+            r_out.append(r)
+            v_out.append(max(v, 0.0))
+            d_out.append(d)
+    return np.array(r_out), np.array(v_out), np.array(d_out)
+
+
+def fit_lateral(rec: Records) -> tuple[float, float] | None:
+    """Maximum-likelihood (l0, l1) >= 0 of r_i ~ N(0, v_i + (l0 + l1 d_i)^2) over
+    `lateral_residuals` (module doc, step 6); None with fewer than 20 fixes."""
+    from scipy.optimize import minimize
+
+    r, v, d = lateral_residuals(rec)
+    if len(r) < 20:
+        return None
+    r2 = r * r
+
+    def nll(x: FloatArray) -> float:
+        var = v + (x[0] + x[1] * d) ** 2 + 1e-12
+        return float(np.sum(np.log(var) + r2 / var))
+
+    rms = float(np.sqrt(np.mean(r2)))
+    res = minimize(nll, np.array([rms, 0.0]), method="L-BFGS-B", bounds=[(0.0, None)] * 2)
+    x = res.x if np.all(np.isfinite(res.x)) else np.array([rms, 0.0])
+    return float(x[0]), float(x[1])
 
 
 def fit_tag_yaw_corr(rec: Records, max_dt_s: float = 1.0) -> float | None:
@@ -251,7 +306,8 @@ def fit_tag_yaw_corr(rec: Records, max_dt_s: float = 1.0) -> float | None:
 def validation(rec: Records) -> dict[str, dict[str, float]]:
     """Per method: fixes, horizontal RMSE, and the fractions of horizontal errors inside the
     fix's 1-sigma ellipse (Mahalanobis^2 <= 1; 39 % for a true 2-D Gaussian) and its 95 %
-    ellipse (Mahalanobis^2 <= 5.99)."""
+    ellipse (Mahalanobis^2 <= 5.99), and the mean NEES of (x, y) (2 is right) and of
+    (x, y, yaw) with the published cross terms (3 is right)."""
     out: dict[str, dict[str, float]] = {}
     for m in METHODS:
         rows = [(e, c) for mm, e, c, _, _ in rec.fixes if mm == m]
@@ -259,9 +315,12 @@ def validation(rec: Records) -> dict[str, dict[str, float]]:
             continue
         err = np.array([float(np.hypot(*e)) for e, _ in rows])
         nees = np.array([float(e @ np.linalg.solve(c, e)) for e, c in rows])
+        nees3 = [float(e @ np.linalg.solve(c, e)) for mm, e, c in rec.fixes3 if mm == m]
         out[m] = {"fixes": len(rows), "rmse_m": round(float(np.sqrt(np.mean(err ** 2))), 4),
                   "in_1sigma": round(float(np.mean(nees <= 1.0)), 3),
-                  "in_95pct": round(float(np.mean(nees <= 5.991)), 3)}
+                  "in_95pct": round(float(np.mean(nees <= 5.991)), 3),
+                  "nees_xy": round(float(np.mean(nees)), 2),
+                  "nees_xy_yaw": round(float(np.mean(nees3)), 2) if nees3 else math.nan}
     return out
 
 

@@ -10,6 +10,10 @@ R_map_cam = Rz(yaw) R0(gravity) the camera's rotation. Its error has four parts:
   (calibrated on simulated frames, `CovarianceModel.radial_sigma`);
 - across it, the bearing error of the centre's image: d sigma_b, sigma_b = sigma_px / f;
 - vertically, the tilt error of the gravity estimate: d sigma_tilt;
+- horizontally across it, the lateral error that remains once the heading error is known,
+  sigma_lat(d) = l0 + l1 d (`CovarianceModel.lateral_sigma`, calibrated on walks: the
+  ray's horizontal direction also carries the gravity and camera-pitch errors, which the
+  image's bearing sigma does not);
 - the heading error sigma_yaw, shared by all tags of a frame: dp_i/dyaw = e_z x (p_i - c_i).
 
 Several tags are combined by their information (independent parts),
@@ -61,7 +65,9 @@ class CovarianceModel:
     models it as a slowly varying state). corner_sigma_px (random + systematic corner
     error) whitens the resection's residuals
     for its covariance, corner_fit_sigma_px (the random part the residuals show) for its
-    ambiguity decisions (`resection.ResolveConfig`)."""
+    ambiguity decisions (`resection.ResolveConfig`). lateral = (l0, l1): the horizontal
+    error across the line of sight left once the heading error is known,
+    sigma_lat = l0 + l1 d (optional in files; (0, 0) in files written before it)."""
 
     radial: dict[str, tuple[float, float, float, float]] = field(default_factory=lambda: {
         "pinhole": (0.02, 0.0, 0.02, 0.5),
@@ -77,6 +83,7 @@ class CovarianceModel:
     frontal_yaw_sigma_deg: float = 5.0
     info: dict[str, Any] = field(default_factory=dict)
     tag_yaw_corr: float = 0.5
+    lateral: tuple[float, float] = (0.0, 0.0)
 
     def tag_yaw_sigma(self, sigma_lm_rad: float, theta_rad: float) -> float:
         """Sigma of the heading taken from the tags: the resection's own, scaled, and no
@@ -94,6 +101,11 @@ class CovarianceModel:
         sec = 1.0 / max(math.cos(min(abs(theta_rad), math.radians(80.0))), 1e-3)
         return max(self.floor_m, (c0 + c1 * d_m + c2 * d_m * d_m) * (1.0 + k * (sec - 1.0)))
 
+    def lateral_sigma(self, d_m: float) -> float:
+        """Sigma (m) of the horizontal error across the line of sight at distance `d_m`
+        left once the heading error is known: l0 + l1 d."""
+        return self.lateral[0] + self.lateral[1] * d_m
+
     def to_json(self) -> dict[str, Any]:
         return {
             "format": COV_FORMAT,
@@ -108,6 +120,7 @@ class CovarianceModel:
             "frontal_angle_deg": self.frontal_angle_deg,
             "frontal_yaw_sigma_deg": self.frontal_yaw_sigma_deg,
             "tag_yaw_corr": self.tag_yaw_corr,
+            "lateral": list(self.lateral),
             "info": self.info,
         }
 
@@ -144,10 +157,16 @@ class CovarianceModel:
         corr = data.get("tag_yaw_corr", cls.tag_yaw_corr)  # optional: older files lack it
         if not isinstance(corr, (int, float)) or not (0.0 <= corr < 1.0):
             raise ModelError(f"{where}: field 'tag_yaw_corr' must be a number in [0, 1)")
+        try:  # optional: older files lack it
+            lat = np.asarray(data.get("lateral", cls.lateral), dtype=np.float64)
+        except (TypeError, ValueError):
+            lat = np.zeros(0)
+        if lat.shape != (2,) or not np.all(np.isfinite(lat)) or np.any(lat < 0):
+            raise ModelError(f"{where}: field 'lateral' must be 2 numbers >= 0")
         return cls(radial, vals["pose_scale"], vals["yaw_scale"], vals["bearing_sigma_px"],
                    vals["floor_m"], vals["corner_sigma_px"], vals["corner_fit_sigma_px"],
                    vals["frontal_angle_deg"], vals["frontal_yaw_sigma_deg"],
-                   dict(data.get("info") or {}), float(corr))
+                   dict(data.get("info") or {}), float(corr), (float(lat[0]), float(lat[1])))
 
     @classmethod
     def load(cls, path: str | os.PathLike[str] | None = None) -> CovarianceModel:
@@ -181,9 +200,11 @@ def viewing_angle(p_cam: FloatArray, center: FloatArray, normal: FloatArray) -> 
 def sighting(
     tag_id: int, center: FloatArray, normal: FloatArray, distance_m: float, ray_cam: FloatArray,
     r_map_cam: FloatArray, sigma_r_fn: Any, sigma_bearing_rad: float, sigma_tilt_rad: float,
+    sigma_lateral_m: float = 0.0,
 ) -> Sighting:
     """The camera position implied by one tag, p = c - d R r, and its error parts;
-    `sigma_r_fn(d, theta)` is the estimator's radial standard deviation."""
+    `sigma_r_fn(d, theta)` is the estimator's radial standard deviation, `sigma_lateral_m`
+    the horizontal one across the line of sight (`CovarianceModel.lateral_sigma`)."""
     ray_map = r_map_cam @ ray_cam
     p = center - distance_m * ray_map
     theta = viewing_angle(p, center, normal)
@@ -195,6 +216,10 @@ def sighting(
     e_v = e_v / nv if nv > 1e-9 else np.zeros(3)
     cov = (sr * sr) * np.outer(e_r, e_r) + (distance_m * sigma_bearing_rad) ** 2 * perp
     cov += (distance_m * sigma_tilt_rad) ** 2 * np.outer(e_v, e_v)
+    e_h = np.cross(Z_UP, e_r)  # horizontal, across the line of sight
+    nh = float(np.linalg.norm(e_h))
+    if nh > 1e-9 and sigma_lateral_m > 0.0:
+        cov += sigma_lateral_m ** 2 * np.outer(e_h / nh, e_h / nh)
     j_yaw = np.cross(Z_UP, p - center)  # rotating the camera's yaw swings p about the tag
     return Sighting(tag_id, p, center, distance_m, theta, cov, j_yaw)
 

@@ -407,7 +407,8 @@ class MarkerLocator:
                 _, center = tag_frame(t.spec)
                 sights.append(sighting(
                     t.spec.id, center, t.spec.normal, t.distances[method], t.ray, r_mc,
-                    lambda d, th, m=method: cm.radial_sigma(m, d, th), sigma_b, sigma_tilt))
+                    lambda d, th, m=method: cm.radial_sigma(m, d, th), sigma_b, sigma_tilt,
+                    cm.lateral_sigma(t.distances[method])))
             p_cam, cov_p, cov_p_yaw = combine(sights, sigma_yaw)
             cov6 = np.zeros((6, 6))
             cov6[0:3, 0:3] = cov_p

@@ -159,7 +159,7 @@ def test_default_model_calibrates_on_the_walks_the_packaged_calibration_used() -
 
     packaged = CovarianceModel.load().info["bags"]
     walks = {(m.group(1), int(m.group(2)))
-             for m in (re.search(r"(office|corridor_loop)_(\d+)/input$", b) for b in packaged)
+             for m in (re.search(r"(office|corridor_loop)_s?(\d+)/input$", b) for b in packaged)
              if m}
     assert len(walks) == len(packaged)
     assert walks == {(name, seed) for name, seed, _ in default_model.CALIBRATION_WALKS}

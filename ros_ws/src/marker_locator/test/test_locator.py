@@ -202,3 +202,49 @@ def test_fix_covariance_cross_terms_give_chi2_nees() -> None:
     assert np.mean(nees3) == pytest.approx(3.0, rel=0.1)
     assert np.mean(cond) == pytest.approx(2.0, rel=0.1)
     assert np.mean(cond_flipped) > 20.0
+
+
+def test_lateral_sigma_enters_across_the_line_of_sight_only() -> None:
+    """Hand computation: the lateral term adds sigma_lat^2 e_h e_h^T, e_h the horizontal
+    unit vector across the line of sight, and changes nothing else."""
+    from marker_locator.fixes import sighting
+
+    center, normal = np.array([4.0, 3.0, 1.5]), np.array([-1.0, 0.0, 0.0])
+    ray_cam = np.array([0.6, 0.8, 0.0])  # camera -> tag, horizontal
+    args = (7, center, normal, 5.0, ray_cam, np.eye(3), lambda _d, _t: 0.05, 0.001, 0.01)
+    base = sighting(*args)
+    wide = sighting(*args, 0.04)
+    e_h = np.array([0.8, -0.6, 0.0])  # z x e_r, e_r = -ray (tag -> camera)
+    assert np.allclose(wide.cov_indep - base.cov_indep, 0.04 ** 2 * np.outer(e_h, e_h))
+    assert np.allclose(wide.p_cam, base.p_cam) and np.allclose(wide.j_yaw, base.j_yaw)
+
+
+def test_lateral_calibration_recovers_a_planted_model() -> None:
+    """Seeded synthetic fix records with a heading error and a lateral error of known
+    sigma 0.03 + 0.01 d on top of what the fix claims: `fit_lateral` finds (l0, l1), and
+    a model file without the field still loads (as (0, 0)); a bad one is refused."""
+    from marker_locator.calibrate import Records, fit_lateral
+    from marker_locator.errors import ModelError
+
+    rng = np.random.default_rng(5)
+    rec = Records()
+    for _ in range(4000):
+        d = rng.uniform(1.0, 8.0)
+        s_yaw, s_claim = math.radians(rng.uniform(0.5, 3.0)), 0.01
+        u = np.array([-1.0, 1.0]) / math.sqrt(2.0)  # across the line of sight
+        c3 = np.diag([s_claim ** 2, s_claim ** 2, s_yaw ** 2])
+        c3[0:2, 0:2] += (d * s_yaw) ** 2 * np.outer(u, u)
+        c3[0:2, 2] = c3[2, 0:2] = d * s_yaw ** 2 * u
+        e_yaw = s_yaw * rng.standard_normal()
+        lat = (0.03 + 0.01 * d) * rng.standard_normal()
+        e_xy = d * e_yaw * u + s_claim * rng.standard_normal(2) + lat * u
+        rec.fixes.append(("mlp", e_xy, c3[0:2, 0:2], d, 0.3))
+        rec.fixes3.append(("mlp", np.array([*e_xy, e_yaw]), c3))
+    l0, l1 = fit_lateral(rec) or (math.nan, math.nan)
+    assert l0 == pytest.approx(0.03, abs=0.006) and l1 == pytest.approx(0.01, abs=0.002)
+    data = CovarianceModel().to_json()
+    assert data["lateral"] == [0.0, 0.0]
+    del data["lateral"]
+    assert CovarianceModel.from_json(data, "old.json").lateral == (0.0, 0.0)
+    with pytest.raises(ModelError, match="bad.json: field 'lateral'"):
+        CovarianceModel.from_json({**data, "lateral": [0.1, -1]}, "bad.json")

@@ -198,10 +198,12 @@ def summarize_metrics(m: dict[str, Any]) -> dict[str, Any]:
         if err is None or err["rmse"] is None:
             continue
         nees = s.get("nees_position") or {}
+        pose = s.get("nees_pose") or {}
         out["sources"][name] = {
             "topic": topic, "rmse_m": err["rmse"], "max_m": err["max"],
             "count": s["fix_count"] if s["kind"] == "fix" else s["scored_samples"],
             "nees_mean": nees.get("mean"), "nees_in95": nees.get("in_95"),
+            "nees_pose_mean": pose.get("mean"),
         }
     f = srcs.get(FUSED)
     if f is None or not f["scored_samples"]:
@@ -618,6 +620,10 @@ def _src_cell(r: dict[str, Any], name: str) -> str:
     return f"{_cell(s['rmse_m'], s['max_m'], s.get('nees_mean')):>19}"
 
 
+def _pose_nees(r: dict[str, Any], name: str) -> str:
+    return _nees((r.get("sources", {}).get(name) or {}).get("nees_pose_mean"))
+
+
 def _agg_cell(a: dict[str, Any], name: str) -> str:
     if name == "fused":
         return f"{_cell(a['rmse_m'], a['max_m'], a['fused_nees']):>19}"
@@ -629,12 +635,15 @@ def print_fusion(summary: dict[str, Any]) -> None:
     allin = [r for r in rows if r["subset"] == "all"]
     head = (f"{'scenario':<18} {'group':<8} {'seed':>5} {'ck_rmse':>7} {'ck_max':>6}  "
             f"{'plane rmse/max/NEES':>19}  {'marker rmse/max/NEES':>19}  "
-            f"{'fused rmse/max/NEES':>19}  {'best':>6} {'r_rmse':>6} {'r_max':>6}")
+            f"{'fused rmse/max/NEES':>19}  {'best':>6} {'r_rmse':>6} {'r_max':>6}  "
+            f"{'NEES3 pl/mk':>11}")
     _say("")
     _say("all inputs, per recording: fused checkpoint RMSE / max (m); per source RMSE / max "
          "(m, fixes at their own stamps, the fused output at every truth stamp) / mean "
          "position NEES (dimension 2: 2 is right); best = the fix source with the lowest "
-         "RMSE; r_rmse / r_max = fused at that source's stamps / that source (<= 1: not worse)")
+         "RMSE; r_rmse / r_max = fused at that source's stamps / that source (<= 1: not worse); "
+         "NEES3 = mean (x, y, yaw) NEES of the plane / marker fixes with their cross terms "
+         "(dimension 3: 3 is right)")
     _say(head)
     _say("-" * len(head))
     for r in allin:
@@ -645,13 +654,15 @@ def print_fusion(summary: dict[str, Any]) -> None:
         _say(f"{r['scenario']:<18} {r['group']:<8} {seed:>5} {_fmt(r['ckpt_rmse_m']):>7} "
              f"{_fmt(r['ckpt_max_m']):>6}  {_src_cell(r, 'plane')}  {_src_cell(r, 'marker')}  "
              f"{_src_cell(r, 'fused')}  {_fmt(r['best_source']):>6} "
-             f"{_fmt(r['rmse_ratio'], '.2f'):>6} {_fmt(r['max_ratio'], '.2f'):>6}")
+             f"{_fmt(r['rmse_ratio'], '.2f'):>6} {_fmt(r['max_ratio'], '.2f'):>6}  "
+             f"{_pose_nees(r, 'plane'):>5}/{_pose_nees(r, 'marker'):<5}")
     _say("")
     _say("per scenario and group: mean and worst seed (worst: the largest error or ratio; for "
          "NEES the value farthest from 2 by ratio); TUNING = seeds whose figures may be used "
          "to choose parameters, HELD-OUT = seeds never used for that")
-    _say(head.replace(" seed", "  agg"))
-    _say("-" * len(head))
+    agg_head = head.replace(" seed", "  agg").rsplit("  ", 1)[0]  # no NEES3 column
+    _say(agg_head)
+    _say("-" * len(agg_head))
     for key, a in summary["aggregate"].items():
         scenario, group = key.split("|")
         for kind in ("mean", "worst") if len(a["failed"]) < len(a["seeds"]) else ():

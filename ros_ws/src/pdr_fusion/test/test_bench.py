@@ -66,6 +66,7 @@ def _src(kind: str, rmse: float | None, mx: float | None, nees: float | None,
         "fix_error_m": err if kind == "fix" else None,
         "position_error_m": err, "scored_samples": count,
         "nees_position": None if nees is None else {"mean": nees, "in_95": 0.9},
+        "nees_pose": None if nees is None or kind != "fix" else {"mean": nees + 1.0},
         "availability": 0.9, "heading_error_deg": {"rmse": 1.0, "max": 2.0},
         "checkpoints": {"count": 3, "total": 4, "rmse_m": 0.12, "p95_m": 0.2, "max_m": 0.3,
                         "list": []},
@@ -92,7 +93,7 @@ def test_summary_picks_the_best_source_and_its_ratio() -> None:
     assert (s["rmse_ratio"], s["max_ratio"]) == (1.2, 0.9)
     assert s["sources"]["plane"] == {"topic": "/plane_matcher/fix", "rmse_m": 0.3,
                                      "max_m": 0.6, "count": 10, "nees_mean": 1.5,
-                                     "nees_in95": 0.9}
+                                     "nees_in95": 0.9, "nees_pose_mean": 2.5}
     assert s["sources"]["fused"]["rmse_m"] == 0.1 and s["ckpt_max_m"] == 0.3
     m = _metrics(0.3, 0.2, {})
     m["sources"]["/marker_locator/fix"]["fix_count"] = 0  # no marker fixes: plane is best
