@@ -229,3 +229,19 @@ plane_matcher:
     # hypothesis was first seen to lie on its walls (predicted planes, not the ones it was
     # found on; 0 = off). Default: 3.
     confirm_new_planes: 3
+
+    # ------------------------------------------------------------------ lock watch
+    # When tracking, the outside priors (the same statements, with the same sigmas, as
+    # above) are compared with the lock under their joint covariance; the lock is dropped
+    # back to LOST (and that hypothesis vetoed until a source agrees with it again) when at
+    # least lock_drop_statements distinct statements contradict it (0 = off), ...
+    # Default: 3.
+    lock_drop_statements: 3
+    # ... made over at least this distance walked (m), so that one view repeated is one
+    # statement, ... Default: 3.0.
+    lock_drop_path_m: 3.0
+    # ... each beyond the chi-square gate of this probability at its dimension (1 for a
+    # heading, 2 for a position), all explained by one rigid transform at the same
+    # probability and that transform distinct from the lock (ambiguity_separation_m /
+    # _deg): a source biased by less than that can never end a lock (-). Default: 0.001.
+    lock_drop_p: 0.001

@@ -335,6 +335,15 @@ PARAMS: tuple[ParamSpec, ...] = (
     # lock confirmation
     _p("confirm_new_planes", 3, "when lost: a lock also needs this many planes that came into "
        "view after its hypothesis was first seen to be its inliers (0 = off)", 0, 1000),
+    # lock watch (outside priors while tracking: only to end a contradicted lock)
+    _p("lock_drop_statements", 3, "when tracking: this many distinct outside statements "
+       "(/marker_locator/fix positions, headings) that contradict the lock ... (0 = off)",
+       0, 1000),
+    _p("lock_drop_path_m", 3.0, "... made over at least this distance walked (m) ...", 0.0,
+       1000.0),
+    _p("lock_drop_p", 0.001, "... each beyond the chi-square gate of this probability, "
+       "mutually consistent at it and on a transform distinct from the lock, drop the lock "
+       "back to LOST (-)", 1e-9, 0.5),
 )
 
 
@@ -398,6 +407,9 @@ def configs_from_params(p: Mapping[str, Any]) -> Configs:
         prior_decisive_ratio=p["prior_decisive_ratio"],
         prior_tie_ratio=p["prior_tie_ratio"],
         confirm_new_planes=p["confirm_new_planes"],
+        lock_drop_statements=p["lock_drop_statements"],
+        lock_drop_path_m=p["lock_drop_path_m"],
+        lock_drop_p=p["lock_drop_p"],
     )
     model = ModelConfig(
         min_segment_length_m=p["min_model_segment_m"],
@@ -434,6 +446,7 @@ class UpdateRecord:
     match_cpu_s: float  # the match itself, CPU time
     prior_sources: tuple[str, ...] = ()  # outside priors handed to this match
     prior_ruled_out: int = 0  # candidates they ruled out
+    lock_dropped: bool = False  # the outside sources ended the lock (`priors.LockWatch`)
 
 
 # --------------------------------------------------------------------------- component
@@ -615,11 +628,13 @@ class PlaneMatcherComponent(Component):
                 var = max(var_h, op.yaw_var) if math.isfinite(op.yaw_var) else var_h
                 var += tc.yaw_rw_rad_per_sqrt_m**2 * dd + tc.yaw_rw_rad_per_sqrt_s**2 * dt
                 if var < PRIOR_UNKNOWN_VAR:
-                    terms.append(HeadingTerm(float(wrap_angle(op.yaw_rad - oyaw)), var))
+                    terms.append(HeadingTerm(float(wrap_angle(op.yaw_rad - oyaw)), var,
+                                             (topic, "yaw", op.stamp_ns)))
             if op.xy is not None and op.xy_cov is not None:
                 w, v = np.linalg.eigh(op.xy_cov)
                 cov = (v * np.maximum(w, var_p)) @ v.T + np.eye(2) * tc.xy_rw_m_per_sqrt_m**2 * dd
-                terms.append(PointTerm(np.array([ox, oy]), np.array(op.xy), cov))
+                terms.append(PointTerm(np.array([ox, oy]), np.array(op.xy), cov,
+                                       (topic, "xy", op.stamp_ns)))
             if len(terms) > n0:
                 sources.append(topic)
         return OutsidePrior(tuple(terms), tuple(sources)) if terms else None
@@ -661,7 +676,7 @@ class PlaneMatcherComponent(Component):
         c0 = time.thread_time()
         anchor = np.array([pose.x, pose.y])
         dets = working_set(self.planes, anchor, self.path_m, self.cfg.working)
-        outside = self.outside_prior(pose)  # the tracker uses it only when lost
+        outside = self.outside_prior(pose)  # to choose when lost, to watch the lock
         dec = self.tracker.update(dets, model, anchor, self.path_m, pose.stamp_ns / 1e9,
                                   outside)
         outs = self._outputs(pose, dec) if dec.accepted else []
@@ -669,7 +684,7 @@ class PlaneMatcherComponent(Component):
             pose.stamp_ns, dec.status, dec.mode, dec.state, dec.n_planes, dec.inliers,
             dec.n_hypotheses, dec.match_s, time.perf_counter() - t0, time.thread_time() - c0,
             dec.match_cpu_s, outside.sources if outside is not None else (),
-            dec.prior_ruled_out))
+            dec.prior_ruled_out, dec.lock_dropped))
         for o in outs:
             self.counters.bump(self.counters.emitted, o.topic)
         return outs

@@ -53,7 +53,7 @@ from .matcher import (
     rival,
 )
 from .model import WallModel
-from .priors import OutsidePrior, choose, plausible
+from .priors import LockWatch, OutsidePrior, Term, choose, plausible, term_kind
 from .segments import BoolArray, FloatArray, Sim2
 
 LOST = "lost"
@@ -96,6 +96,14 @@ class TrackerConfig:
     """When lost, a lock also needs this many planes that came into view after its
     hypothesis was first seen to be its inliers (`LockEvidence`: predicted, not only
     fitted; 0 = off)."""
+    lock_drop_statements: int = 3
+    """When tracking: this many distinct outside statements that contradict the lock, ...
+    (`priors.LockWatch`; 0 = off)"""
+    lock_drop_path_m: float = 3.0
+    """... made over at least this distance walked, ..."""
+    lock_drop_p: float = 0.001
+    """... each outside the chi-square gate of this probability (and mutually consistent at
+    it, on a transform distinct from the lock) drop the lock back to LOST."""
 
 
 @dataclass
@@ -125,6 +133,7 @@ class Decision:
     match_s: float = 0.0  # wall time of the match itself
     match_cpu_s: float = 0.0  # its CPU time (this thread)
     prior_ruled_out: int = 0  # candidates an outside prior ruled out in this update
+    lock_dropped: bool = False  # the outside sources ended the lock in this update
 
     @property
     def accepted(self) -> bool:
@@ -179,6 +188,12 @@ class Tracker:
         self.last_result: MatchResult | None = None
         self._ruled_out = 0  # candidates the outside prior ruled out in this update
         self.evidence = LockEvidence()  # LOST: new planes each top candidate has explained
+        # TRACKING: outside statements that contradict the lock; after a drop, the dropped
+        # hypothesis (and the kinds of statement that contradicted it) is vetoed while lost
+        self.watch = LockWatch(cfg.lock_drop_statements, cfg.lock_drop_path_m,
+                               cfg.lock_drop_p)
+        self.veto: tuple[_Estimate, set[str]] | None = None
+        self.drops = 0  # locks the outside sources ended
 
     def reset(self) -> None:
         """Forget everything (e.g. the map changed)."""
@@ -189,6 +204,8 @@ class Tracker:
         self.fails = 0
         self.full_support = 0.0
         self.evidence.reset()
+        self.watch.reset()
+        self.veto = None
 
     def prior(self, anchor: FloatArray, path_m: float, t_s: float) -> Prior | None:
         """The propagated state at `anchor`, or None when LOST."""
@@ -206,14 +223,53 @@ class Tracker:
         if prior is not None and _sigma_xy(prior.cov) > self.cfg.max_prior_sigma_m:
             self._lose()
             prior = None
+        dropped = False
+        new_terms = self.watch.new_terms(outside)
+        if prior is not None and new_terms:
+            dropped = self._watch_lock(new_terms, prior, anchor, path_m, t_s)
+            if dropped:
+                prior = None
+        elif prior is None and new_terms and self.veto is not None:
+            self._maybe_lift_veto(new_terms, anchor, path_m, t_s)
         if dets.m < 2:
-            return Decision("few", "none", self.state, n_planes=dets.m)
+            return Decision("few", "none", self.state, n_planes=dets.m, lock_dropped=dropped)
         t0 = time.perf_counter()
         c0 = time.thread_time()
         self._ruled_out = 0
         dec = self._update(dets, model, anchor, path_m, t_s, prior, t0, outside)
         return dataclasses.replace(dec, match_cpu_s=time.thread_time() - c0,
-                                   prior_ruled_out=self._ruled_out)
+                                   prior_ruled_out=self._ruled_out, lock_dropped=dropped)
+
+    def _drift(self) -> tuple[float, float, float]:
+        c = self.cfg
+        return (c.xy_rw_m_per_sqrt_m, c.yaw_rw_rad_per_sqrt_m, c.yaw_rw_rad_per_sqrt_s)
+
+    def _watch_lock(self, terms: list[Term], prior: Prior, anchor: FloatArray,
+                    path_m: float, t_s: float) -> bool:
+        """TRACKING: compare the new outside statements with the propagated lock; drop the
+        lock (LOST, the lock vetoed) when they keep contradicting it (`LockWatch`)."""
+        self.watch.observe(terms, prior.x, prior.cov, anchor, path_m, t_s)
+        alt = self.watch.verdict(prior.x, anchor, path_m, t_s, self.mcfg, self._drift())
+        if alt is None:
+            return False
+        kinds = {term_kind(h.term) for h in self.watch.held}
+        self._lose()
+        self.veto = (_Estimate(prior.x.copy(), prior.cov.copy(), anchor.copy(), path_m, t_s),
+                     kinds)
+        self.drops += 1
+        return True
+
+    def _maybe_lift_veto(self, terms: list[Term], anchor: FloatArray, path_m: float,
+                         t_s: float) -> None:
+        """LOST after a drop: a new statement of a kind that contradicted the dropped lock
+        which now agrees with it lifts its veto (the sources changed their minds)."""
+        assert self.veto is not None
+        est, kinds = self.veto
+        p = propagate(est, anchor, path_m, t_s, self.cfg)
+        for t in terms:
+            if term_kind(t) in kinds and self.watch.agrees(t, p.x, p.cov, anchor):
+                self.veto = None
+                return
 
     def _update(self, dets: Detections, model: WallModel, anchor: FloatArray, path_m: float,
                 t_s: float, prior: Prior | None, t0: float,
@@ -262,6 +318,7 @@ class Tracker:
         self.recent = []
         self.tracks = []
         self.evidence.reset()
+        self.watch.reset()
         self.est = self.challenger = None
         self.fails = 0
         self.full_support = 0.0
@@ -311,6 +368,11 @@ class Tracker:
             self.tracks = []
             self.evidence.reset()
             return self._decision("no_match", res, dets, dt)
+        cands = self._without_veto(cands, anchor, path_m, t_s)
+        if not cands:
+            self.tracks = []
+            self.evidence.reset()
+            return self._decision("no_match", res, dets, dt)
         cands = self._outside_choice(cands, outside, anchor)
         q_best = cands[0].quality
         group = [c for c in cands if c.quality >= cfg.ambiguity_ratio * q_best]
@@ -344,9 +406,19 @@ class Tracker:
             return self._decision(status, res, dets, dt)
         self.state = TRACKING
         self.tracks = []
+        self.veto = None
+        self.watch.reset()
         self.full_support = best.support
         self.since_full = 0
         return self._accept(best, res, dets, anchor, path_m, t_s, dt)
+
+    def _without_veto(self, cands: list[Candidate], anchor: FloatArray, path_m: float,
+                      t_s: float) -> list[Candidate]:
+        """`cands` without those at the lock the outside sources ended (while vetoed)."""
+        if self.veto is None:
+            return cands
+        p = propagate(self.veto[0], anchor, path_m, t_s, self.cfg)
+        return [c for c in cands if distinct(c.x, p.x, self.mcfg)]
 
     def _outside_choice(self, cands: list[Candidate], outside: OutsidePrior | None,
                         anchor: FloatArray) -> list[Candidate]:
@@ -392,6 +464,7 @@ class Tracker:
             self.challenger = new
             if new.count >= cfg.switch_updates:
                 self.full_support = top_other.support
+                self.watch.reset()
                 return self._accept(top_other, res, dets, anchor, path_m, t_s, dt)
         if self.fails >= cfg.lost_after_updates:
             self._lose()

@@ -1,8 +1,14 @@
 """The temporal logic on simulated walks: relocalization from an unknown start, temporal
 consistency against a sudden jump, loss and recovery, refusal in a symmetric building, and
-an outside prior choosing the twin of a building symmetric under a half turn."""
+an outside prior choosing the twin of a building symmetric under a half turn, and the lock
+watch (`priors.LockWatch`, issue #13): while tracking, outside statements (marker-fix
+positions, headings) that keep contradicting the lock, mutually consistent and on a
+distinct transform, drop it back to LOST, where the priors choose again among the
+matcher's own candidates; one outlier or a consistent bias smaller than the matcher's
+resolution never ends a correct lock."""
 
 import copy
+import dataclasses
 import math
 
 import numpy as np
@@ -12,7 +18,7 @@ from plane_matcher import synthetic as syn
 from plane_matcher.matcher import MatchConfig
 from plane_matcher.model import WallModel
 from plane_matcher.plane_set import PlaneSet, PlaneUpdate, WorkingSetConfig, working_set
-from plane_matcher.priors import HeadingTerm, OutsidePrior, PointTerm
+from plane_matcher.priors import HeadingTerm, LockWatch, OutsidePrior, PointTerm
 from plane_matcher.segments import Sim2
 from plane_matcher.tracker import LOST, TRACKING, Tracker, TrackerConfig, _Estimate, propagate
 
@@ -181,3 +187,138 @@ def test_a_position_prior_picks_the_right_twin() -> None:
     res = _run(walk, model, tr, outside=at)
     errs = [e for _, _, e in res if e is not None]
     assert errs and max(errs) < 0.15
+
+
+# ------------------------------------------------------------------ lock watch
+OFF = TrackerConfig(lock_drop_statements=0)
+
+
+def _fix(walk, k: int, offset=(0.0, 0.0), sigma_m: float = 1.0) -> PointTerm:
+    """A marker fix at VIO frame k: the truth plus `offset`, covariance sigma_m^2 I."""
+    return PointTerm(walk.odom[k, :2].copy(), walk.truth[k, :2] + np.asarray(offset),
+                     np.eye(2) * sigma_m**2, key=("fix", k))
+
+
+def _wrong_then_fixes(walk, from_k: int):
+    """A heading 20 deg from the *wrong* twin (a disturbed magnetometer: it makes the first
+    lock the wrong one) until VIO frame `from_k`; from then on a heading 20 deg from the
+    truth and marker fixes at the truth."""
+    wrong = _heading_prior(walk, math.pi + math.radians(20.0))
+    right = _heading_prior(walk, math.radians(20.0))
+
+    def at(k: int) -> OutsidePrior:
+        if k < from_k:
+            return wrong(k)
+        return OutsidePrior(right(k).terms + (_fix(walk, k),), ("test",))
+    return at
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_contradicted_wrong_lock_is_dropped_and_the_right_one_taken(seed: int) -> None:
+    walk, model, twin = _twin_walk(seed)
+    from_k = walk.planes[24][0]  # 12 s in: the wrong lock is long established
+    outside = _wrong_then_fixes(walk, from_k)
+    # without the watch, the wrong twin is kept to the end, whatever the fixes say
+    res = _run(walk, model, Tracker(MatchConfig(), OFF, np.random.default_rng(seed)),
+               outside=outside, truth_map=twin)
+    on_twin = [e for _, _, e in res if e is not None]
+    assert on_twin and max(on_twin) < 0.15 and len(on_twin) > 0.6 * len(res)
+    # with it, the lock is dropped and the right twin (which the fixes favour) taken
+    tr = Tracker(MatchConfig(), TrackerConfig(), np.random.default_rng(seed))
+    res = _run(walk, model, tr, outside=outside)
+    drops = [i for i, (_, d, _) in enumerate(res) if d.lock_dropped]
+    assert len(drops) == 1 and tr.drops == 1
+    t_drop = res[drops[0]][0]
+    assert t_drop < walk.t_s[from_k] + 8.0  # a few fixes and 3 m after they began
+    after = [e for _, d, e in res[drops[0]:] if d.accepted]
+    assert len(after) > 20 and max(after) < 0.15  # every later fix on the truth
+
+
+def _right_with_bad_fixes(walk, outlier_k: int, bias=(0.8, 0.0), sigma_m: float = 0.2):
+    """A heading 20 deg from the truth; marker fixes every update, biased by `bias` (m)
+    with a covariance that claims sigma_m (so each is far outside its gate), and at VIO
+    frame `outlier_k` one fix 20 m off."""
+    head = _heading_prior(walk, math.radians(-20.0))
+
+    def at(k: int) -> OutsidePrior:
+        off = (20.0, -5.0) if k == outlier_k else bias
+        return OutsidePrior(head(k).terms + (_fix(walk, k, off, sigma_m),), ("test",))
+    return at
+
+
+def test_a_correct_lock_survives_an_outlier_and_a_consistent_small_bias() -> None:
+    walk, model, _ = _twin_walk(2)
+    outside = _right_with_bad_fixes(walk, walk.planes[30][0])
+    tr = Tracker(MatchConfig(), TrackerConfig(), np.random.default_rng(2))
+    res = _run(walk, model, tr, outside=outside)
+    assert tr.drops == 0 and not any(d.lock_dropped for _, d, _ in res)
+    errs = [e for _, _, e in res if e is not None]
+    assert errs and max(errs) < 0.15
+    # and every decision is what it is without the watch
+    ref = _run(walk, model, Tracker(MatchConfig(), OFF, np.random.default_rng(2)),
+               outside=outside)
+    assert [d.status for _, d, _ in res] == [d.status for _, d, _ in ref]
+
+
+def _watch_case(offsets, sigma_m=0.3, step_m=1.5):
+    """A lock at the identity (anchored at the origin, tight) and statements made while
+    walking east `step_m` per statement, each at the true position plus its offset."""
+    x = np.zeros(4)
+    cov = np.diag([0.01, 0.01, 1e-4, 0.0])
+    w = LockWatch(3, 3.0, 0.001)
+    terms = [PointTerm(np.array([i * step_m, 0.0]), np.array([i * step_m, 0.0]) + off,
+                       np.eye(2) * sigma_m**2, key=i) for i, off in enumerate(offsets)]
+    for i, t in enumerate(w.new_terms(OutsidePrior(tuple(terms)))):
+        w.observe([t], x, cov, np.zeros(2), i * step_m, float(i))
+    n = len(offsets) - 1
+    return w, w.verdict(x, np.zeros(2), n * step_m, float(n), MatchConfig(), (0.05, 0.005, 0.0))
+
+
+def test_watch_verdict_needs_consistent_distinct_contradictions() -> None:
+    far = np.array([6.0, 2.0])
+    w, alt = _watch_case([far, far, far])  # three agreeing statements 6.3 m away
+    assert alt is not None and np.allclose(alt[:2], far, atol=0.05)
+    _, alt = _watch_case([far, far])  # too few
+    assert alt is None
+    _, alt = _watch_case([far, far, far], step_m=0.5)  # one view: 1 m of walking
+    assert alt is None
+    _, alt = _watch_case([far, -far, far + [0.0, 5.0]])  # contradicting, but each its own way
+    assert alt is None
+    _, alt = _watch_case([np.array([0.8, 0.0])] * 4)  # outside the gate but within 1 m
+    assert alt is None
+    w, alt = _watch_case([far, far, np.zeros(2), far])  # one agreeing statement resets
+    assert alt is None and len(w.held) == 1
+    # a repeated statement (same key) counts once
+    w = LockWatch(3, 3.0, 0.001)
+    t = PointTerm(np.zeros(2), far, np.eye(2) * 0.09, key="k")
+    assert len(w.new_terms(OutsidePrior((t, t)))) == 1
+    assert w.new_terms(OutsidePrior((dataclasses.replace(t),))) == []
+    # positions 14 m along the corridor while the headings agree with the lock (a wrong
+    # place at the right heading): the headings fit the alternative too, the lock drops
+    w = LockWatch(3, 3.0, 0.001)
+    lock, lcov = np.zeros(4), np.diag([0.01, 0.01, 1e-4, 0.0])
+    for i in range(4):
+        o = np.array([1.5 * i, 0.0])
+        w.observe([HeadingTerm(0.05, math.radians(25.0) ** 2),
+                   PointTerm(o, o + [14.0, 0.0], np.eye(2), key=i)], lock, lcov,
+                  np.zeros(2), 1.5 * i, float(i))
+    alt = w.verdict(lock, np.zeros(2), 4.5, 3.0, MatchConfig(), (0.05, 0.005, 0.0))
+    assert alt is not None and np.allclose(alt[:3], [14.0, 0.0, 0.0], atol=0.1)
+    # ... but headings that contradict the positions' alternative (these positions imply
+    # a 90 deg turn; the headings, tight, point at the lock's yaw) keep it
+    w = LockWatch(3, 3.0, 0.001)
+    for i in range(4):
+        o = np.array([1.5 * i, 0.0])
+        w.observe([HeadingTerm(0.0, 1e-4), PointTerm(o, np.array([14.0, 1.5 * i]),
+                                                     np.eye(2) * 0.01, key=i)],
+                  lock, lcov, np.zeros(2), 1.5 * i, float(i))
+    assert w.verdict(lock, np.zeros(2), 4.5, 3.0, MatchConfig(), (0.05, 0.005, 0.0)) is None
+    # headings alone: the yaw is tested, the position kept
+    w = LockWatch(3, 3.0, 0.001)
+    hs = [HeadingTerm(math.pi - 0.1 * i, math.radians(25.0) ** 2, key=i) for i in range(3)]
+    for i, h in enumerate(hs):
+        w.observe([h], np.zeros(4), np.diag([0.01, 0.01, 1e-4, 0.0]), np.zeros(2),
+                  2.0 * i, float(i))
+    alt = w.verdict(np.zeros(4), np.zeros(2), 4.0, 2.0, MatchConfig(), (0.05, 0.005, 0.0))
+    assert alt is not None and abs(abs(alt[2]) - (math.pi - 0.1)) < 0.05
+    assert np.allclose(alt[:2], 0.0)
