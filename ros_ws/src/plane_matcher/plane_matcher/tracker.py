@@ -29,6 +29,11 @@ Outside priors (`priors.OutsidePrior`: a rough heading from `/pdr/odom`, a pose 
 `/marker_locator/fix`, both independent of the plane fixes) only choose: when LOST, the
 candidates a decisive prior rules out (`priors.choose`) are removed before the ambiguity
 and confirmation tests, so a twin the planes cannot tell apart no longer blocks the lock.
+While TRACKING, the same outside statements are watched (`priors.LockWatch`): when they
+keep contradicting the lock (several distinct statements over some distance walked, each
+beyond a chi-square gate, all explained by one rigid transform distinct from the lock),
+the lock is dropped back to LOST and vetoed until a source agrees with it again, so that
+the priors and the lock tests choose again among the matcher's own candidates.
 No candidate is moved by a prior, and without one the decisions are unchanged."""
 
 from __future__ import annotations
