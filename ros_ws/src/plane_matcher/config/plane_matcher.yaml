@@ -55,6 +55,14 @@ plane_matcher:
     # odom frame under old planes. sigma = hypot(plane_noise_m, plane_drift_per_m * d) (m/m).
     # Default: 0.02.
     plane_drift_per_m: 0.02
+    # The published covariance (not the matching) counts the drift all old planes share at
+    # the rate VIO really drifts, measured from the change of the accepted transforms
+    # between two of them this far apart in metres walked (up to twice it; drift_rate.py);
+    # it starts from plane_drift_per_m. 0 = keep plane_drift_per_m (m). Default: 10.0.
+    drift_pair_m: 10.0
+    # The measured drift rate is a running average over about this distance walked (m).
+    # Default: 30.0.
+    drift_average_m: 30.0
     # A plane update that turns its line by more than this re-registers it (deg); a plane that
     # only grows along its line keeps its registration. Default: 0.5. [ADVANCED]
     line_change_deg: 0.5

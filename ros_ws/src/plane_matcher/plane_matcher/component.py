@@ -33,13 +33,14 @@ from indoorloc_core import msgs
 from indoorloc_core.component import Component, Output, ParamSpec
 from indoorloc_core.geometry import quat_from_yaw, wrap_angle, yaw_from_quat
 
+from .drift_rate import DriftRateEstimator
 from .errors import PlaneMatcherError
 from .matcher import MatchConfig
 from .model import ModelConfig, WallModel
 from .plane_set import PlaneSet, WorkingSetConfig, working_set
 from .priors import HeadingTerm, OutsidePrior, PointTerm, Term
 from .segments import FloatArray
-from .tracker import Decision, Tracker, TrackerConfig
+from .tracker import LOST, Decision, Tracker, TrackerConfig
 
 FIX_TOPIC = "/plane_matcher/fix"
 MAP_TO_ODOM_TOPIC = "/plane_matcher/map_to_odom"
@@ -235,6 +236,11 @@ PARAMS: tuple[ParamSpec, ...] = (
        "(m)", 0.001, 1.0),
     _p("plane_drift_per_m", 0.02, "noise added per metre walked since a plane's line was "
        "registered (VIO drift, m/m)", 0.0, 1.0),
+    _p("drift_pair_m", 10.0, "published covariance: the VIO drift rate is measured from the "
+       "change of accepted transforms this far apart in metres walked (up to twice it); 0 = "
+       "keep plane_drift_per_m (m)", 0.0, 1000.0),
+    _p("drift_average_m", 30.0, "published covariance: the measured drift rate is averaged "
+       "over about this distance walked (m)", 0.1, 10000.0),
     _p("line_change_deg", 0.5, "a plane update that turns its line by more than this (deg) "
        "re-registers it", 0.0, 45.0),
     _p("line_change_m", 0.02, "... or moves it sideways by more than this (m)", 0.0, 5.0),
@@ -465,6 +471,9 @@ class PlaneMatcherComponent(Component):
                                c["line_change_m"])
         self.tracker = Tracker(self.cfg.match, self.cfg.tracker,
                                np.random.default_rng(int(c["seed"])))
+        # the VIO drift rate the published covariance counts (drift_rate.py)
+        self.drift = DriftRateEstimator(c["plane_drift_per_m"], c["drift_pair_m"],
+                                        c["drift_average_m"])
         self.model: WallModel | None = None
         self._map_key = b""
         self.model_build_s = 0.0
@@ -661,9 +670,15 @@ class PlaneMatcherComponent(Component):
         c0 = time.thread_time()
         anchor = np.array([pose.x, pose.y])
         dets = working_set(self.planes, anchor, self.path_m, self.cfg.working)
+        if self.config["drift_pair_m"] > 0.0:
+            dets.drift_scale = self.drift.scale
         outside = self.outside_prior(pose)  # the tracker uses it only when lost
         dec = self.tracker.update(dets, model, anchor, self.path_m, pose.stamp_ns / 1e9,
                                   outside)
+        if dec.accepted and dec.x is not None:
+            self.drift.add(self.path_m, anchor, dec.x)
+        elif dec.state == LOST:
+            self.drift.reset_pairs()
         outs = self._outputs(pose, dec) if dec.accepted else []
         self.records.append(UpdateRecord(
             pose.stamp_ns, dec.status, dec.mode, dec.state, dec.n_planes, dec.inliers,

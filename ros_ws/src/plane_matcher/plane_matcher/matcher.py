@@ -116,6 +116,9 @@ class Detections:
         # all planes as drift rate x their age, not independent (the published covariance)
         self.drift_m = np.minimum(
             np.broadcast_to(np.asarray(drift_m, dtype=np.float64), (self.m,)), self.sigma_m)
+        # the measured drift rate over the one in drift_m (`drift_rate.py`): the published
+        # covariance counts the shared drift as drift_scale x drift_m; nothing else uses it
+        self.drift_scale = 1.0
         self.keys = keys
         self.a = self.segs[:, 0:2]
         self.b = self.segs[:, 2:4]
@@ -148,6 +151,7 @@ class Detections:
         keys = tuple(self.keys[int(i)] for i in idx) if self.keys else ()
         out = Detections(self.segs[idx], self.sigma_m[idx], keys, self.drift_m[idx])
         out.set_reference_sigma(self.sigma_ref)
+        out.drift_scale = self.drift_scale
         return out
 
 
@@ -183,12 +187,12 @@ class Candidate:
         `fix_args`; computed once, when first asked for."""
         if self.fix_args is None:
             return None
-        a_cov, prior_sc, null_thr, rows, chi2_red, dsc, drift_m, inv_d, similarity = \
-            self.fix_args
+        a_cov, prior_sc, null_thr, rows, chi2_red, dsc, drift_m, inv_d, similarity, \
+            drift_scale = self.fix_args
         f = a_cov.shape[0]
         out = np.zeros((4, 4))
         out[:f, :f] = inv_d @ _published_cov_sc(a_cov, prior_sc, null_thr, rows, chi2_red,
-                                                dsc, drift_m) @ inv_d
+                                                dsc, drift_m, drift_scale) @ inv_d
         if not similarity:
             out[3, 3] = 1e-12
         return out
@@ -868,7 +872,7 @@ def refine_many(
         # the published covariance: computed when asked for (a fix; most candidates of a
         # global search are never published)
         fix_args = (a_cov[c], prior_sc, null_thr, last_rows[c], chi2_red[c], dsc,
-                    dets.drift_m, inv_d, cfg.similarity)
+                    dets.drift_m, inv_d, cfg.similarity, dets.drift_scale)
         out.append(Candidate(xs[c], cov, cov_b, n_inl, float((qual[c] * dets.weight).sum()),
                              assoc[c].copy(), float(dets.weight[inl_mask].sum()), null_dims[c],
                              float(chi2_red[c]), int(votes[c]), int(fresh.sum()),
@@ -878,7 +882,7 @@ def refine_many(
 
 def _published_cov_sc(
     a_cov: FloatArray, prior_sc: FloatArray | None, null_thr: float, rows: Any,
-    chi2_red: float, dsc: FloatArray, drift_m: FloatArray,
+    chi2_red: float, dsc: FloatArray, drift_m: FloatArray, drift_scale: float = 1.0,
 ) -> FloatArray:
     """The lever-scaled covariance a fix publishes. Without drift, inv(A_post) of the
     information the covariance keeps (`a_cov`, split as in the step). A plane's sigma is
@@ -889,7 +893,13 @@ def _published_cov_sc(
     the sandwich: cov = B diag(W^2 kappa (sigma^2 - d^2)) B' + M M' + the null space's
     part, B = A^-1 P_s J', M = B diag(W sqrt(kappa) d) J_c (J_c: a row's response to a
     translation of its plane, its Jacobian's first two columns), kappa the reduced
-    chi-square (W already holds 1 / kappa). With d = 0 it is inv(A_post) again."""
+    chi-square (W already holds 1 / kappa). With d = 0 it is inv(A_post) again.
+
+    The weights W are the estimate's own (sigma from the configured drift rate), but the
+    drift the planes really share is `drift_scale` x d (the rate measured from the accepted
+    transforms, `drift_rate.py`, over the configured one): the sandwich counts the error an
+    estimate with these weights really has, M = B diag(W sqrt(kappa) drift_scale d) J_c,
+    while the independent part keeps sigma^2 - d^2, the plane noise."""
     vec, strong, a_s, _, a_post = _split_information(a_cov, prior_sc, null_thr)
     ainv = np.asarray(np.linalg.inv(a_post), dtype=np.float64)
     if rows is None or not strong.any() or not np.any(drift_m > 0.0):
@@ -906,7 +916,7 @@ def _published_cov_sc(
     a_s_inv = (vs_e[:, keep] / lam[keep]) @ vs_e[:, keep].T
     b = a_s_inv @ (vs @ vs.T) @ (j_in / dsc).T  # (f, R) lever-scaled response
     indep = (b * (wk**2 * kappa * np.maximum(sig_in**2 - d**2, 0.0))) @ b.T
-    m = (b * (wk * math.sqrt(kappa) * d)) @ j_in[:, 0:2]
+    m = (b * (wk * math.sqrt(kappa) * max(float(drift_scale), 0.0) * d)) @ j_in[:, 0:2]
     null_part = ainv - a_s_inv  # A_post is block-diagonal in the strong / null split
     return indep + m @ m.T + null_part
 

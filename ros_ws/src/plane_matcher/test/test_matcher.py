@@ -181,6 +181,65 @@ def test_a_one_sided_extent_bound_holds_the_estimate_but_not_the_covariance() ->
     assert c is not None and c.cov_fix is not None and math.sqrt(c.cov_fix[0, 0]) < 0.2
 
 
+def test_the_published_covariance_counts_the_drift_at_the_measured_rate() -> None:
+    """VIO drifting 3x faster than the configured plane_drift_per_m: planes still weighted
+    by the configured sigma, but a drift_scale of 3 (the measured rate over the configured
+    one, drift_rate.py) makes the published covariance cover the larger shared drift; with
+    the configured rate (scale 1) it is overconfident."""
+    rng = np.random.default_rng(7)
+    walls = syn.random_floor(rng)
+    model = WallModel(walls)
+    t = Sim2(1.0, 0.3, 4.0, -2.0)
+    nees = {1.0: [], 3.0: []}
+    for _ in range(40):
+        lo, hi = walls[:, :2].min(axis=0) + 3.0, walls[:, :2].max(axis=0) - 3.0
+        dev = rng.uniform(lo, hi)
+        det = syn.to_odom(syn.observe(walls, dev, 8.0, rng), t)
+        anchor = t.inverse().apply(dev[None])[0]
+        d = 0.02 * rng.uniform(0.0, 10.0, det.shape[0])  # configured rate x age
+        noisy = syn.perturb(det, rng, endpoint_sigma_m=0.02)
+        shift = 3.0 * d[:, None] * rng.normal(0.0, 1.0, 2)[None, :]  # the true drift: 3x
+        noisy[:, 0:2] += shift
+        noisy[:, 2:4] += shift
+        for scale in nees:
+            dets = Detections(noisy, np.hypot(0.05, d), (), d)
+            dets.drift_scale = scale
+            best = match(dets, model, MatchConfig(), anchor, rng=np.random.default_rng(1)).best
+            assert best is not None and best.cov_fix is not None
+            e = best.x[:2] - t.to_anchored(anchor)[:2]
+            nees[scale].append(float(e @ np.linalg.solve(best.cov_fix[:2, :2], e)))
+    assert 0.9 < np.median(nees[3.0]) < 2.0  # chi-square(2) median 1.39
+    assert np.median(nees[1.0]) > 2.5
+
+
+def test_the_published_covariance_formula_by_hand() -> None:
+    """_published_cov_sc on three rows with every matrix written out: A = J' W J,
+    B = A^-1 J' W, cov = B diag(sigma^2 - d^2) B' + (B diag(s d) J_c)(B diag(s d) J_c)',
+    s the drift scale (all three directions constrained, no prior, reduced chi-square
+    below 1 so kappa = 1, no lever scaling)."""
+    from plane_matcher.matcher import _published_cov_sc
+
+    jac = np.array([[1.0, 0.0, 0.5], [0.0, 1.0, -1.0], [0.6, 0.8, 2.0]])
+    sig = np.array([0.1, 0.2, 0.1])
+    d = np.array([0.0, 0.1, 0.05])  # drift part of each row's sigma (its detection's)
+    w = 1.0 / sig**2
+    r = np.zeros(3)
+    rows = (r, jac, w, w * r * r, np.ones(3, dtype=bool), sig, np.array([0, 1, 2]))
+    a = jac.T @ np.diag(w) @ jac
+    s = 2.5
+    # by hand: the response of the estimate to each row's error, B (3 x 3)
+    b = np.linalg.inv(a) @ jac.T @ np.diag(w)
+    indep = b @ np.diag(sig**2 - d**2) @ b.T
+    m = b @ np.diag(s * d) @ jac[:, 0:2]  # a plane's drift moves its row by n . u
+    want = indep + m @ m.T
+    got = _published_cov_sc(a, None, 1e-6, rows, 0.5, np.ones(3), d, s)
+    assert np.allclose(got, want, rtol=1e-10, atol=1e-14)
+    # scale 0: only the plane noise; scale 1 and d = 0: the plain inverse information
+    assert np.allclose(_published_cov_sc(a, None, 1e-6, rows, 0.5, np.ones(3), d, 0.0), indep)
+    assert np.allclose(_published_cov_sc(a, None, 1e-6, rows, 0.5, np.ones(3), 0 * d, 1.0),
+                       np.linalg.inv(a))
+
+
 def test_the_published_covariance_counts_the_drift_shared_by_all_planes() -> None:
     """Planes registered d_i = drift x age ago all moved by the same drift (one vector,
     scaled by their ages): that error does not average out over planes. The published
