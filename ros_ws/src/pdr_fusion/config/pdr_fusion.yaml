@@ -205,8 +205,9 @@ pdr_fusion:
     # Fixes older than this (against the filter time) are dropped (s). Default: 2.0. Range:
     # 0.0 .. 60.0.
     fix_max_age_s: 2.0
-    # Without any yaw: distance between the first two fixes that starts the filter (m).
-    # Default: 3.0. Range: 0.1 .. 1000.0. [ADVANCED]
+    # Without any yaw: distance between the first two fixes that starts the filter; also
+    # the VIO-carried motion over which one source's rejected fixes must agree to restart
+    # or overturn the filter (m). Default: 3.0. Range: 0.1 .. 1000.0. [ADVANCED]
     init_baseline_m: 3.0
     # Correlation time of one source's fix errors: a fix dt after the previous accepted one of
     # its source counts with its covariance times max(1, tau / dt) (s). Default: 1.0. Range:
@@ -252,7 +253,10 @@ pdr_fusion:
     vio_drift_time_s: 25.0
     # This many consecutive, mutually consistent rejected fixes of one source, confirmed by
     # another source or by init_baseline_m of VIO-carried motion, restart the position from
-    # them (0: never). Default: 5. Range: 0 .. 1000. [ADVANCED]
+    # them; as many, consistent with one another over init_baseline_m of VIO motion,
+    # overturn a hypothesis that rests on one other source alone, quiet rule waived, with
+    # their yaw when it follows VIO's turns (0: never). Default: 5. Range: 0 .. 1000.
+    # [ADVANCED]
     reacquire_after_rejections: 5
     # No restart from a source while another source had a fix accepted this recently (s).
     # Default: 10.0. Range: 0.0 .. 3600.0. [ADVANCED]

@@ -173,7 +173,8 @@ PARAMS: tuple[ParamSpec, ...] = (
     _p("fix_max_age_s", 2.0, "fixes older than this (against the filter time) are dropped "
        "(s)", 0.0, 60.0),
     _p("init_baseline_m", 3.0, "without any yaw: distance between the first two fixes "
-       "that starts the filter (m)", 0.1, 1000.0),
+       "that starts the filter; also the VIO-carried motion over which one source's "
+       "rejected fixes must agree to restart or overturn the filter (m)", 0.1, 1000.0),
     _p("fix_correlation_time_s", 1.0, "correlation time of one source's fix errors: a fix "
        "dt after the previous accepted one of its source counts with its covariance times "
        "max(1, tau / dt) (s)", 0.0, 3600.0),
@@ -209,7 +210,10 @@ PARAMS: tuple[ParamSpec, ...] = (
        "Gauss-Markov)", 0.1, 1e6),
     _p("reacquire_after_rejections", 5, "this many consecutive, mutually consistent "
        "rejected fixes of one source, confirmed by another source or by init_baseline_m of "
-       "VIO-carried motion, restart the position from them (0: never)", 0, 1000),
+       "VIO-carried motion, restart the position from them; as many, consistent with one "
+       "another over init_baseline_m of VIO motion, overturn a hypothesis that rests on one "
+       "other source alone, quiet rule waived, with their yaw when it follows VIO's turns "
+       "(0: never)", 0, 1000),
     _p("reacquire_quiet_s", 10.0, "no restart from a source while another source had a "
        "fix accepted this recently (s)", 0.0, 3600.0),
     _p("gate_prob_plane_matcher", 0.999, "gate of /plane_matcher/fix: accept if the "

@@ -60,7 +60,9 @@ Measurements (each is a filterpy EKF update, Joseph form):
   threshold d^2 = y' S^-1 y <= chi2.ppf(gate_prob, dim z), an accepted one Huber-weighted
   (R inflated until d^2 meets chi2.ppf(fix_robust_prob, dim z)); the per-source adaptive
   R scale follows accepted fixes only; re-acquisition needs an independent source or
-  VIO-carried motion and keeps theta; a fix that arrives late is moved to now by the
+  VIO-carried motion and keeps theta, but a hypothesis resting on one source alone is
+  overturned by an independent source consistent with itself over VIO motion (with its
+  yaw when that follows VIO's turns); a fix that arrives late is moved to now by the
   filter's own motion since its stamp;
 * PDR calibration, per step while VIO covered the step's interval (it does not move p):
 
@@ -193,6 +195,18 @@ class PdrHeading:
     referenced: bool  # relative to magnetic east (a magnetometer is in use)
 
 
+@dataclass(frozen=True)
+class _Seen:
+    """What VIO saw at a rejected fix's stamp: its odom position, the VIO frame epoch
+    (counted gaps, jumps, resets: positions of different epochs are not comparable) and the
+    theta the fix's yaw implies (yaw_fix - yaw_vio; nan without either) with its variance."""
+
+    odom: FloatArray | None
+    epoch: int
+    theta: float
+    theta_var: float
+
+
 @dataclass
 class FixResult:
     """What became of one fix: accepted / rejected (gate) / initialized / dropped."""
@@ -268,9 +282,16 @@ class FusionFilter:
         self.gates = {s: getattr(self.config, f"gate_prob_{s}") for s in SOURCES}
         self._last_fix_ns: dict[str, int] = {}
         self.fix_scale: dict[str, list[float]] = {}  # per source: [xy, yaw] R scale
-        self._rejected: dict[str, list[tuple[Fix, FloatArray, FloatArray, FloatArray]]] = {}
-        self._recent_rejected: deque[tuple[str, Fix, FloatArray, FloatArray, FloatArray]] = (
-            deque())
+        self._rejected: dict[str, list[tuple[Fix, FloatArray, FloatArray, FloatArray,
+                                            _Seen]]] = {}
+        self._recent_rejected: deque[tuple[str, Fix, FloatArray, FloatArray, FloatArray,
+                                           _Seen]] = deque()
+        # the sources whose fixes the current position hypothesis rests on (an accepted fix
+        # since the last start or restart): one source alone is unconfirmed
+        self.support: set[str] = set()
+        # sources whose unconfirmed hypothesis an independent source overturned: they may
+        # come back only as confirmed (accepted by the new state, or the ordinary rules)
+        self._overturned: set[str] = set()
         self.last_mode = "waiting"
 
     # ================================================================== helpers
@@ -675,6 +696,8 @@ class FusionFilter:
             return FixResult("rejected", d2, thr, "gate")
         self._rejected.pop(source, None)
         self._last_fix_ns[source] = fx.t_ns
+        self.support.add(source)
+        self._overturned.discard(source)
         self._adapt(scale, y, S, n)
         # heavy tails: the excess of an accepted fix's normalised innovation over the
         # Huber threshold is put on the fix (R <- alpha R), never on the state
@@ -813,16 +836,27 @@ class FusionFilter:
         return math.exp(hi)
 
     def _note_rejected(self, source: str, fx: Fix, y: FloatArray, R: FloatArray) -> None:
-        """Keep a rejected fix's position innovation, its R and the filter position for
-        re-acquisition: per source (consecutive ones), and across sources (the recent
-        ones, for confirmation by an independent source)."""
-        rec = (fx, y[:2].copy(), R[:2, :2].copy(), np.array([self.x[PX], self.x[PY]]))
+        """Keep a rejected fix's position innovation, its R, the filter position and what
+        VIO saw at its stamp (`_Seen`) for re-acquisition: per source (consecutive ones),
+        and across sources (the recent ones, for confirmation by an independent source)."""
+        c = self.config
+        v = self._vio_at(fx.t_ns)
+        if v is None and self.vio_last is not None and abs(fx.t_ns - self.vio_last.t_ns) < 2e8:
+            v = self.vio_last
+        epoch = self.counts["vio_gaps"] + self.counts["vio_jumps"] + self.counts["vio_resets"]
+        has_yaw = math.isfinite(fx.yaw_var) and fx.yaw_var <= c.fix_max_yaw_sigma_rad**2
+        th, th_var = math.nan, math.inf
+        if v is not None and has_yaw:
+            th = float(wrap_angle(fx.yaw - v.yaw))
+            th_var = max(fx.yaw_var, c.fix_min_yaw_sigma_rad**2) + math.radians(0.2) ** 2
+        seen = _Seen(None if v is None else np.array([v.x, v.y]), epoch, th, th_var)
+        rec = (fx, y[:2].copy(), R[:2, :2].copy(), np.array([self.x[PX], self.x[PY]]), seen)
         rej = self._rejected.setdefault(source, [])
         rej.append(rec)
         del rej[:-100]
         self._recent_rejected.append((source, *rec))
         while self._recent_rejected and (
-                fx.t_ns - self._recent_rejected[0][1].t_ns) * 1e-9 > self.config.reacquire_quiet_s:
+                fx.t_ns - self._recent_rejected[0][1].t_ns) * 1e-9 > c.reacquire_quiet_s:
             self._recent_rejected.popleft()
 
     def _reacquire(self, source: str, fx: Fix, cov: FloatArray, has_yaw: bool,
@@ -843,11 +877,19 @@ class FusionFilter:
         Then the position restarts from the latest fix (with the source's bias states back
         at their prior, p anti-correlated with them); theta, the VIO-carried heading, is
         kept (a fix's yaw never overrides it here; accepted fixes correct it). Without VIO
-        the filter restarts from the fix as at the start, keeping the PDR calibration."""
+        the filter restarts from the fix as at the start, keeping the PDR calibration.
+
+        An unconfirmed hypothesis (one source alone in `support`) is overturned by an
+        independent source without the quiet rule (`_overturn`)."""
         c = self.config
         rej = self._rejected.get(source, [])
         if c.reacquire_after_rejections <= 0 or len(rej) < c.reacquire_after_rejections:
             return False
+        if (self.theta_valid and len(self.support) == 1 and source not in self.support
+                and source not in self._overturned
+                and self._overturn(source, fx, cov, yaw_var if has_yaw else math.inf,
+                                   lever, z_now)):
+            return True
         if any(src != source and (fx.t_ns - t) * 1e-9 < c.reacquire_quiet_s
                for src, t in self._last_fix_ns.items()):
             return False  # another source agrees with the filter: this one is wrong
@@ -864,15 +906,16 @@ class FusionFilter:
         if len(rej) < c.reacquire_after_rejections:
             return False
         ybar = np.array([r[1] for r in rej]).mean(axis=0)
-        confirmed = False
-        for src, f2, y2, r2, _ in self._recent_rejected:
+        confirmed_by = None
+        for src, f2, y2, r2, *_ in self._recent_rejected:
             if src == source or (fx.t_ns - f2.t_ns) * 1e-9 > c.reacquire_quiet_s:
                 continue
             dy = y2 - ybar
             s2 = r2 + rej[-1][2] + np.eye(2) * c.reacquire_confirm_m**2
             if float(dy @ np.linalg.solve(s2, dy)) <= thr2:
-                confirmed = True
+                confirmed_by = src
                 break
+        confirmed = confirmed_by is not None
         if not confirmed and self.theta_valid:
             path = max(float(np.hypot(*(r[3] - rej[0][3]))) for r in rej)
             confirmed = path >= c.init_baseline_m
@@ -899,14 +942,122 @@ class FusionFilter:
                 self.ekf.x, self.ekf.P = x, P
         self._rejected.pop(source, None)
         self._last_fix_ns[source] = fx.t_ns
+        self.support = {source} if confirmed_by is None else {source, confirmed_by}
         self.counts["reacquired"] = self.counts.get("reacquired", 0) + 1
         self._record(self.t_ns or now_ns)
         return True
 
+    def _overturn(self, source: str, fx: Fix, cov: FloatArray, yaw_var: float,
+                  lever: FloatArray, z_now: FloatArray) -> bool:
+        """Overturn an unconfirmed hypothesis (every accepted fix since the last start or
+        restart came from one other source, and no fix of `source` was accepted) when the
+        latest `reacquire_after_rejections` or more consecutive rejected fixes of `source`
+        agree with each other under VIO-carried motion, spanning `init_baseline_m` of it:
+
+            o_i = z_i - R(theta_s) p_odom,i   the same for all (within R_i,
+                  `reacquire_confirm_m` and 5 % of the VIO path since the fix),
+
+        theta_s their own theta (yaw_fix - yaw_vio, circular mean) when every fix has a yaw
+        and those agree with one another within their variances (so their yaws follow VIO's
+        heading changes), else the filter's theta. Two sources that disagree give no reason
+        to prefer the one that happened to come first; one whose fixes were never confirmed
+        by another source is given up for an independent one that is self-consistent over
+        metres of VIO motion. The position restarts from the latest fix; theta becomes
+        theta_s when it differs from the filter's beyond their joint 3 sigma (a wrong twin
+        turned 180 deg), delta turned with it. The overturned source joins `_overturned`:
+        it cannot overturn back (no ping-pong) until a fix of it is accepted again."""
+        c = self.config
+        rej = self._rejected.get(source, [])
+        n_min = c.reacquire_after_rejections
+        seen = [r[4] for r in rej]
+        k = len(rej)
+        # the trailing run with odom positions of the latest VIO epoch
+        j = k
+        while j > 0 and seen[j - 1].odom is not None and seen[j - 1].epoch == seen[-1].epoch:
+            j -= 1
+        run = rej[j:]
+        if len(run) < n_min:
+            return False
+        thr2 = float(chi2.ppf(0.999, 2))
+        thr1 = float(chi2.ppf(0.999, 1))
+        th_f = float(self.x[TH])
+        odom_last = run[-1][4].odom
+        assert odom_last is not None
+        for start in range(0, len(run) - n_min + 1):  # the longest consistent run
+            cand = run[start:]
+            odoms = np.array([r[4].odom for r in cand])
+            path = max(float(np.hypot(*(o - odoms[0]))) for o in odoms)
+            if path < c.init_baseline_m:
+                return False  # shorter runs span less
+            ths = np.array([r[4].theta for r in cand])
+            th_vars = np.array([r[4].theta_var for r in cand])
+            th_s, own = th_f, False
+            if np.all(np.isfinite(ths)):
+                m = math.atan2(float(np.mean(np.sin(ths))), float(np.mean(np.cos(ths))))
+                dev = np.array([float(wrap_angle(t - m)) for t in ths])
+                if np.all(dev**2 <= thr1 * (th_vars + math.radians(1.0) ** 2)):
+                    th_s, own = m, True
+            rot = _rot(th_s)
+            zs = np.array([[r[0].x, r[0].y] for r in cand])
+            orig = zs - odoms @ rot.T
+            o_bar = orig.mean(axis=0)
+            ok = True
+            for r, o, od in zip(cand, orig, odoms):
+                slack = c.reacquire_confirm_m**2 + (0.05 * float(np.hypot(*(od - odom_last)))) ** 2
+                s2 = np.array(r[0].cov_xy, float).reshape(2, 2) + np.eye(2) * (
+                    c.fix_min_sigma_m**2 + slack)
+                d = o - o_bar
+                if float(d @ np.linalg.solve(s2, d)) > thr2:
+                    ok = False
+                    break
+            if ok:
+                break
+        else:
+            return False
+        old = set(self.support)
+        yaw_states: tuple[int, ...] = ()
+        if own:
+            var_s = float(np.mean(th_vars))
+            dth = float(wrap_angle(th_s - th_f))
+            if dth * dth > 9.0 * (var_s + float(self.P[TH, TH])):
+                x, P = self.x.copy(), self.P.copy()
+                x[TH] = th_s
+                P[TH, :] = P[:, TH] = 0.0
+                P[TH, TH] = var_s
+                yaw_states = (TH,)
+                if self.delta_valid:  # delta = theta + yaw_vio - yaw_pdr turns with theta
+                    x[DL] = wrap_angle(float(x[DL]) + dth)
+                    P[DL, :] = P[:, DL] = 0.0
+                    P[DL, DL] = var_s + c.step_heading_sigma_rad**2
+                    P[TH, DL] = P[DL, TH] = var_s
+                    yaw_states = (TH, DL)
+                self.ekf.x, self.ekf.P = x, P
+                # the latest fix moved to now by the motion since, in the new frame
+                z_now = np.array([fx.x, fx.y]) + _rot(th_s) @ (
+                    (self.vio_last.x - odom_last[0], self.vio_last.y - odom_last[1])
+                    if self.vio_last is not None else np.zeros(2))
+        self._restart_position(source, z_now, cov, lever, yaw_states)
+        for src in old:  # their bias states were learnt against the wrong hypothesis
+            for i in self._bias_indices(src):
+                x, P = self.x.copy(), self.P.copy()
+                x[i] = 0.0
+                P[i, :] = P[:, i] = 0.0
+                P[i, i] = self._bias_sigma(i) ** 2
+                self.ekf.x, self.ekf.P = x, P
+            self._rejected.pop(src, None)
+        self._overturned |= old
+        self._rejected.pop(source, None)
+        self._last_fix_ns[source] = fx.t_ns
+        self.support = {source}
+        self.counts["overturned"] = self.counts.get("overturned", 0) + 1
+        self._record(self.t_ns or fx.t_ns)
+        return True
+
     def _restart_position(self, source: str, z: FloatArray, cov: FloatArray,
-                          lever: FloatArray) -> None:
+                          lever: FloatArray, yaw_states: tuple[int, ...] = ()) -> None:
         """p <- z - (the source's bias terms), the source's bias states back at their prior
-        (0, steady-state variance), p uncorrelated with the rest; everything else kept."""
+        (0, steady-state variance), p uncorrelated with the rest (but with `yaw_states`,
+        set from the same source's yaw); everything else kept."""
         x, P = self.x.copy(), self.P.copy()
         idx = [PX, PY, *self._bias_indices(source)]
         for i in idx:
@@ -917,7 +1068,7 @@ class FusionFilter:
         P[:2, :2] = cov
         for i in self._bias_indices(source):
             P[i, i] = self._bias_sigma(i) ** 2
-        self._couple_bias(P, self._bias_rows(source, lever, ()))
+        self._couple_bias(P, self._bias_rows(source, lever, yaw_states))
         self.ekf.x, self.ekf.P = x, 0.5 * (P + P.T)
 
     def _bias_indices(self, source: str) -> list[int]:
@@ -1015,6 +1166,7 @@ class FusionFilter:
         self._record(self.t_ns)
         self.pending = None
         self._last_fix_ns[source] = fx.t_ns
+        self.support = {source}
         return FixResult("initialized")
 
     def _init_bias(self, P: FloatArray) -> None:
@@ -1060,6 +1212,7 @@ class FusionFilter:
         self.pos_hist.clear()
         self._record(self.t_ns)
         self.pending = None
+        self.support = {source}
         return FixResult("initialized")
 
     # ================================================================== outputs

@@ -7,6 +7,7 @@ the unbiased source; and one fix update checked against a hand computation."""
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -248,3 +249,109 @@ def test_one_marker_fix_update_against_a_hand_computation() -> None:
     p1 = (np.eye(DIM) - K @ H) @ p0
     assert np.allclose(f.x, x1, atol=1e-9)
     assert np.allclose(f.P, p1, atol=1e-9)
+
+
+# ------------------------------------------------------------------ start and overturn
+Wrong = Callable[[float, np.ndarray, float], tuple[np.ndarray, float]]
+
+
+def _right(_t: float, p: np.ndarray, yaw: float) -> tuple[np.ndarray, float]:
+    return p, yaw
+
+
+def run_two(seed: int, plane: Wrong, marker: Wrong, plane_from_s: float,
+            marker_from_s: float, duration_s: float = 90.0
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray, FusionFilter]:
+    """A walk with VIO, plane-like fixes (2 Hz, sigma 5 cm, 0.5 deg) from `plane_from_s`
+    and marker-like fixes (5 Hz, sigma 10 cm, 2 deg) from `marker_from_s`, both with
+    honest covariances, each placed by its `Wrong` (true position, yaw -> reported):
+    (times, position errors, yaw errors) of the filter at every VIO pose once it is
+    initialised, and the filter."""
+    w = walk(seed, duration_s)
+    rng = np.random.default_rng(200 + seed)
+    f = FusionFilter(FusionConfig())
+    theta0 = -1.1
+    r0 = _rot(-theta0)
+    odom = np.array([3.0, -2.0])
+    ts, errs, yerrs = [], [], []
+    for k, t_s in enumerate(w.t):
+        t_ns = int(round(t_s * 1e9))
+        if k:
+            odom = odom + r0 @ (w.p[k] - w.p[k - 1] + rng.normal(0.0, 0.003, 2))
+        f.vio(VioPose(t_ns, float(odom[0]), float(odom[1]), 0.0,
+                      float(w.yaw[k] - theta0), float(w.yaw[k] - theta0), 0.01), None, False)
+        for src, wrong, every, s, sy, t0 in (
+                ("plane_matcher", plane, 5, 0.05, math.radians(0.5), plane_from_s),
+                ("marker_locator", marker, 2, 0.10, math.radians(2.0), marker_from_s)):
+            if k % every or t_s < t0:
+                continue
+            p, yaw = wrong(t_s, w.p[k], float(w.yaw[k]))
+            m = fix_msg(t_ns, p + rng.normal(0.0, s, 2), yaw + float(rng.normal(0.0, sy)),
+                        np.diag([s * s, s * s, sy * sy]))
+            fx, _ = fix_from_msg(t_ns, m)
+            assert fx is not None
+            f.fix(src, fx, None, 0.0, t_ns, False)
+        if f.initialized:
+            ts.append(t_s)
+            errs.append(float(np.hypot(*(f.x[:2] - w.p[k]))))
+            yerrs.append(abs(float(np.angle(np.exp(1j * (w.yaw[k] - theta0 + f.x[2]
+                                                         - w.yaw[k]))))))
+    return np.array(ts), np.array(errs), np.array(yerrs), f
+
+
+def _shifted(dx: float, dy: float, until_s: float = math.inf) -> Wrong:
+    """A lock `(dx, dy)` off (a wrong match that follows the motion) until `until_s`."""
+    def wrong(t: float, p: np.ndarray, yaw: float) -> tuple[np.ndarray, float]:
+        return (p + np.array([dx, dy]), yaw) if t < until_s else (p, yaw)
+    return wrong
+
+
+def _twin(c: np.ndarray) -> Wrong:
+    """The twin of a building symmetric under a 180 deg turn about c."""
+    def wrong(_t: float, p: np.ndarray, yaw: float) -> tuple[np.ndarray, float]:
+        return 2.0 * c - p, yaw + math.pi
+    return wrong
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_wrong_first_source_is_overturned_by_a_consistent_independent_one(seed: int
+                                                                             ) -> None:
+    """The plane matcher locks 14 m off from the first second (its fixes follow the motion
+    and agree with each other) and the filter starts on it; the marker fixes, right, start
+    2 s later. The hypothesis rests on one source alone, so the markers, consistent with one
+    another over 3 m of VIO motion, overturn it: the fused error is below 0.3 m within 8 s of
+    the first marker fix (40 fixes) and stays there; the planes, right again after 40 s, are
+    accepted (the filter of the base commit: 14 m off until the planes come right). A single
+    source's equally biased fixes then do not pull it: markers 4 m off from 60 s on, against
+    the planes that agree with the state, are rejected and the error stays below 0.3 m."""
+    def marker(t: float, p: np.ndarray, yaw: float) -> tuple[np.ndarray, float]:
+        return (p + np.array([0.0, 4.0]), yaw) if t >= 60.0 else (p, yaw)
+
+    ts, err, _, f = run_two(seed, _shifted(9.0, -11.0, until_s=40.0), marker, 0.0, 2.0)
+    assert err[ts < 1.5].min() > 10.0  # it did start on the wrong planes
+    late = ts >= 10.0
+    assert err[late].max() < 0.3, (float(err[late].max()), f.counts, f.fix_counts)
+    assert f.fix_counts["plane_matcher"]["accepted"] > 50
+    assert f.counts.get("overturned", 0) == 1
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_wrong_first_marker_source_is_overturned_by_the_planes(seed: int) -> None:
+    """The same with the roles swapped: markers 6 m off from the start, the filter starts
+    on them, the right planes from 3 s overturn them within 8 s."""
+    ts, err, _, f = run_two(seed, _right, _shifted(-6.0, 1.0), 3.0, 0.0, 40.0)
+    assert err[ts < 2.5].min() > 5.0
+    assert err[ts >= 11.0].max() < 0.3, (float(err[ts >= 11.0].max()), f.counts)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_wrong_twin_start_is_overturned_with_the_right_yaw(seed: int) -> None:
+    """The plane matcher starts on the wrong twin of a building symmetric under a 180 deg
+    turn (position mirrored, yaw 180 deg off, its fixes consistent with the motion); the
+    right marker fixes from 2 s, whose yaws follow VIO's heading changes, overturn it with
+    their yaw: position within 0.3 m and yaw within 3 deg from 10 s on."""
+    ts, err, yerr, f = run_two(seed, _twin(np.array([20.0, 5.0])), _right, 0.0, 2.0, 40.0)
+    assert yerr[ts < 1.5].min() > math.radians(170.0)
+    late = ts >= 10.0
+    assert err[late].max() < 0.3, (float(err[late].max()), f.counts)
+    assert yerr[late].max() < math.radians(3.0)
