@@ -598,7 +598,7 @@ def pose_nees(
         return None
     e = np.column_stack([track.xy[use] - g_xy[use], _wrap(track.yaw[use] - g_yaw[use])])
     pu = p[use]
-    good = np.isfinite(pu).all(axis=(1, 2))
+    good: BoolArray = np.asarray(np.isfinite(pu).all(axis=(1, 2)), dtype=bool)
     good[good] = np.all(np.linalg.eigvalsh(pu[good]) > 0.0, axis=1)
     nees = np.einsum("ni,ni->n", e[good], np.linalg.solve(pu[good], e[good][:, :, None])[:, :, 0])
     return {
