@@ -327,11 +327,9 @@ class FusionFilter:
         return [o for o in out if o[2] > 0.0]
 
     def _bias_sigma(self, i: int) -> float:
-        """Steady-state sigma of bias state i (0 when it is not modelled)."""
-        c = self.config
-        return {BX: c.plane_bias_sigma_m, BY: c.plane_bias_sigma_m,
-                MX: c.marker_bias_sigma_m, MY: c.marker_bias_sigma_m,
-                MT: c.marker_yaw_bias_sigma_rad}[i]
+        """Steady-state sigma of bias state i, from the one table of `_gauss_markov` (0 when
+        it is not modelled)."""
+        return next((sigma for idx, sigma, _ in self._gauss_markov() if i in idx), 0.0)
 
     def _record(self, t_ns: int) -> None:
         self.pos_hist.append((t_ns, float(self.x[PX]), float(self.x[PY])))
