@@ -43,7 +43,7 @@ from indoorloc_core.geometry import wrap_angle
 
 from . import segments as sg
 from .model import WallModel
-from .segments import BoolArray, FloatArray, IntArray, Sim2
+from .segments import BoolArray, FloatArray, IntArray, Sim2, anchored_offset
 
 #: variance given to directions no measurement and no prior constrains (scaled units, m^2)
 UNCONSTRAINED_VAR = 1e6
@@ -437,12 +437,8 @@ class LockEvidence:
 
 def _carry(x: FloatArray, a0: FloatArray, a1: FloatArray) -> FloatArray:
     """Anchored parameters x about a0 moved to the anchor a1 (the same transform)."""
-    s = math.exp(float(x[3]))
-    c, sn = math.cos(float(x[2])), math.sin(float(x[2]))
-    d = a1 - a0
     out = np.asarray(x, dtype=np.float64).copy()
-    out[0] += s * (c * d[0] - sn * d[1])
-    out[1] += s * (sn * d[0] + c * d[1])
+    out[0:2] += anchored_offset(x, a0, a1)
     return out
 
 

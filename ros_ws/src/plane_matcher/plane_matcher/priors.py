@@ -40,7 +40,7 @@ from scipy.stats import chi2
 from indoorloc_core.geometry import wrap_angle
 
 from .matcher import Candidate, MatchConfig, distinct
-from .segments import BoolArray, FloatArray
+from .segments import BoolArray, FloatArray, anchored_offset
 
 
 @dataclass(frozen=True)
@@ -89,10 +89,7 @@ def term_d2_x(term: Term, x: FloatArray, cov: FloatArray, anchor: FloatArray) ->
         s = term.var + max(float(cov[2, 2]), 0.0)
         return r * r / s if s > 0 else math.inf
     # T(p) = e^ls R(yaw) (p - a) + c:  dT/dc = I,  dT/dyaw = J v,  v = e^ls R(yaw) (p - a)
-    sc = math.exp(float(x[3]))
-    cy, sy = math.cos(float(x[2])), math.sin(float(x[2]))
-    d = np.asarray(term.odom_xy, dtype=np.float64) - np.asarray(anchor, dtype=np.float64)
-    v = sc * np.array([cy * d[0] - sy * d[1], sy * d[0] + cy * d[1]])
+    v = anchored_offset(x, anchor, term.odom_xy)
     r2 = x[0:2] + v - term.map_xy
     jac = np.array([[1.0, 0.0, -v[1]], [0.0, 1.0, v[0]]])
     s2 = term.cov + jac @ cov[:3, :3] @ jac.T
@@ -151,12 +148,7 @@ def plausible(prior: OutsidePrior, xs: FloatArray, anchor: FloatArray,
             r = np.asarray(wrap_angle(xs[:, 2] - t.yaw_rad))
             ok &= r * r <= gate_chi2 * t.var
             continue
-        sc = np.exp(xs[:, 3])
-        cy, sy = np.cos(xs[:, 2]), np.sin(xs[:, 2])
-        d = np.asarray(t.odom_xy, dtype=np.float64) - a
-        px = xs[:, 0] + sc * (cy * d[0] - sy * d[1]) - t.map_xy[0]
-        py = xs[:, 1] + sc * (sy * d[0] + cy * d[1]) - t.map_xy[1]
-        r2 = np.stack([px, py], axis=1)
+        r2 = xs[:, 0:2] + anchored_offset(xs, a, t.odom_xy) - t.map_xy
         info = np.linalg.inv(t.cov)
         ok &= np.einsum("hi,ij,hj->h", r2, info, r2) <= gate_chi2
     return ok

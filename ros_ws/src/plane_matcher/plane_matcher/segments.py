@@ -144,6 +144,21 @@ def overlap_fractions(
 
 
 # --------------------------------------------------------------------------- transforms
+
+
+def anchored_offset(x: FloatArray, anchor_xy: FloatArray, p_xy: FloatArray) -> FloatArray:
+    """e^ls R(yaw) (p - a): where the anchored transform x = (cx, cy, yaw, ln s) about the
+    anchor a (`Sim2.to_anchored`) takes the point p, relative to c, the anchor's image
+    (T(p) = c + this). x may be one hypothesis (4,) or a stack (H, 4); the result is (2,)
+    or (H, 2)."""
+    x = np.asarray(x, dtype=np.float64)
+    d = np.asarray(p_xy, dtype=np.float64).reshape(2) - np.asarray(
+        anchor_xy, dtype=np.float64).reshape(2)
+    s = np.exp(x[..., 3])
+    c, sn = np.cos(x[..., 2]), np.sin(x[..., 2])
+    return np.stack([s * (c * d[0] - sn * d[1]), s * (sn * d[0] + c * d[1])], axis=-1)
+
+
 @dataclass(frozen=True)
 class Sim2:
     """A 2D similarity p' = s R(yaw) p + t; `scale` = 1 makes it rigid."""

@@ -59,7 +59,7 @@ from .matcher import (
 )
 from .model import WallModel
 from .priors import LockWatch, OutsidePrior, Term, choose, plausible, term_kind
-from .segments import BoolArray, FloatArray, Sim2
+from .segments import BoolArray, FloatArray, Sim2, anchored_offset
 
 LOST = "lost"
 TRACKING = "tracking"
@@ -149,10 +149,7 @@ def propagate(est: _Estimate, anchor: FloatArray, path_m: float, t_s: float,
               cfg: TrackerConfig) -> Prior:
     """The estimate moved to a new anchor, its covariance grown by the drift model."""
     x = est.x
-    s = math.exp(float(x[3]))
-    c, sn = math.cos(float(x[2])), math.sin(float(x[2]))
-    d = np.asarray(anchor, dtype=np.float64) - est.anchor
-    v = s * np.array([c * d[0] - sn * d[1], sn * d[0] + c * d[1]])  # s R (a' - a)
+    v = anchored_offset(x, est.anchor, anchor)  # s R (a' - a)
     xn = x.copy()
     xn[0:2] = x[0:2] + v
     f = np.eye(4)

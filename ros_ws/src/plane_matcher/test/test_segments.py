@@ -56,3 +56,19 @@ def test_as_segments_rejects_bad_shapes() -> None:
     assert sg.as_segments([1, 2, 3, 4]).shape == (1, 4)
     with pytest.raises(ValueError, match=r"shape \(N, 4\)"):
         sg.as_segments(np.zeros((3, 3)))
+
+
+def test_anchored_offset_is_the_transform_of_the_point_minus_the_anchor_image() -> None:
+    """One hypothesis and a stack of them, against Sim2.from_anchored(x, a).apply(p) - c and
+    a hand computation of e^ls R(yaw) (p - a)."""
+    from plane_matcher.segments import anchored_offset
+
+    a, p = np.array([2.0, -1.0]), np.array([5.0, 3.0])
+    xs = np.array([[1.0, 2.0, 0.7, 0.05], [-3.0, 0.5, -2.9, -0.02], [0.0, 0.0, 0.0, 0.0]])
+    got = anchored_offset(xs, a, p)
+    assert got.shape == (3, 2)
+    for x, g in zip(xs, got):
+        ref = Sim2.from_anchored(x, a).apply(p.reshape(1, 2))[0] - x[0:2]
+        assert np.allclose(anchored_offset(x, a, p), ref) and np.allclose(g, ref)
+    s, c, sn = math.exp(0.05), math.cos(0.7), math.sin(0.7)
+    assert np.allclose(got[0], [s * (c * 3.0 - sn * 4.0), s * (sn * 3.0 + c * 4.0)])
