@@ -46,7 +46,7 @@ from indoorloc_core.mapsrc import load_markers
 from indoorloc_core.msgs import stamp_to_ns
 
 from .attitude import imu_sample
-from .calibrate import collect
+from .calibrate import collect, nees
 from .component import PARAMS, build_locator
 from .estimators import DistanceNet
 from .fixes import METHODS
@@ -332,16 +332,16 @@ def _walk_row(bag: Path, values: dict[str, Any], net: DistanceNet | None, vio: b
     if not rows:
         return {"fixes": 0.0}
     err = np.array([float(np.hypot(*e)) for e, _ in rows])
-    nees = np.array([float(e @ np.linalg.solve(c, e)) for e, c in rows])
+    n2 = nees(rows)
     r3 = [(e, c) for mm, e, c in rec.fixes3 if mm == method]
     nees_yaw = np.array([float(e[2] ** 2 / c[2, 2]) for e, c in r3])
-    nees3 = np.array([float(e @ np.linalg.solve(c, e)) for e, c in r3])
+    n3 = nees(r3)
     yaw_err = np.degrees([float(e[2]) for e, _ in r3])
     return {"fixes": float(len(rows)), "rmse_m": _rmse(err.tolist()), "max_m": float(err.max()),
-            "median_m": float(np.median(err)), "nees_xy": float(np.mean(nees)),
-            "in_95pct": float(np.mean(nees <= 5.991)),
+            "median_m": float(np.median(err)), "nees_xy": float(np.mean(n2)),
+            "in_95pct": float(np.mean(n2 <= 5.991)),
             "yaw_rmse_deg": float(np.sqrt(np.mean(yaw_err ** 2))),
-            "nees_yaw": float(np.mean(nees_yaw)), "nees_xy_yaw": float(np.mean(nees3))}
+            "nees_yaw": float(np.mean(nees_yaw)), "nees_xy_yaw": float(np.mean(n3))}
 
 
 def bench_walks(work: Path, values: dict[str, Any], net: DistanceNet | None,

@@ -153,6 +153,11 @@ def _collect_one(bag: str | os.PathLike[str], loc: MarkerLocator, rec: Records,
     replay(bag, loc, on_frame, methods, vio=vio)
 
 
+def nees(rows: Sequence[tuple[FloatArray, FloatArray]]) -> FloatArray:
+    """e' C^-1 e of each (error, covariance) pair: the NEES of fixes against the truth."""
+    return np.array([float(e @ np.linalg.solve(c, e)) for e, c in rows])
+
+
 def fit_radial(d_est: FloatArray, d_true: FloatArray, ang: FloatArray, floor_m: float
                ) -> tuple[float, float, float, float]:
     """Maximum-likelihood (c0, c1, c2, k) of sigma_r = (c0 + c1 d + c2 d^2)(1 + k (sec - 1))."""
@@ -213,9 +218,9 @@ def calibrate(bags: Sequence[str | os.PathLike[str]],
     pose_scale = model.pose_scale
     pnp = [(e, c) for m, e, c, _, _ in rec.fixes if m == "pnp"]
     if len(pnp) >= 10:
-        nees = np.array([float(e @ np.linalg.solve(c, e)) for e, c in pnp])
-        nees = nees[nees < TRIM_NEES_2]
-        pose_scale = float(math.sqrt(float(np.mean(nees)) / 2.0)) * model.pose_scale
+        n2 = nees(pnp)
+        n2 = n2[n2 < TRIM_NEES_2]
+        pose_scale = float(math.sqrt(float(np.mean(n2)) / 2.0)) * model.pose_scale
     frontal = model.frontal_yaw_sigma_deg
     fe = np.array([e for th, e in rec.yaw_err if th < math.radians(model.frontal_angle_deg)
                    and abs(e) < math.radians(30.0)])
@@ -314,13 +319,13 @@ def validation(rec: Records) -> dict[str, dict[str, float]]:
         if not rows:
             continue
         err = np.array([float(np.hypot(*e)) for e, _ in rows])
-        nees = np.array([float(e @ np.linalg.solve(c, e)) for e, c in rows])
-        nees3 = [float(e @ np.linalg.solve(c, e)) for mm, e, c in rec.fixes3 if mm == m]
+        n2 = nees(rows)
+        n3 = nees([(e, c) for mm, e, c in rec.fixes3 if mm == m])
         out[m] = {"fixes": len(rows), "rmse_m": round(float(np.sqrt(np.mean(err ** 2))), 4),
-                  "in_1sigma": round(float(np.mean(nees <= 1.0)), 3),
-                  "in_95pct": round(float(np.mean(nees <= 5.991)), 3),
-                  "nees_xy": round(float(np.mean(nees)), 2),
-                  "nees_xy_yaw": round(float(np.mean(nees3)), 2) if nees3 else math.nan}
+                  "in_1sigma": round(float(np.mean(n2 <= 1.0)), 3),
+                  "in_95pct": round(float(np.mean(n2 <= 5.991)), 3),
+                  "nees_xy": round(float(np.mean(n2)), 2),
+                  "nees_xy_yaw": round(float(np.mean(n3)), 2) if n3.size else math.nan}
     return out
 
 
