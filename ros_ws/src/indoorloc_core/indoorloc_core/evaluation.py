@@ -623,14 +623,22 @@ def fused_at_source_stamps(
     fused: Track2D, source_t_ns: IntArray, source_err_m: FloatArray, truth: Track2D,
     st: Settings,
 ) -> dict[str, Any]:
-    """The fused track's error at a fix source's own stamps (sampled by the estimate rule),
-    beside the source's own error at the same stamps: a comparison on the same instants.
-    `source_t_ns` / `source_err_m` are the source's scored stamps and errors
-    (`score_fixes`); stamps where the fused track has no estimate are left out of both."""
-    f_xy, _, f_ok = sample_track(fused, source_t_ns, st.max_age_ns, st.interpolate)
-    g_xy, _, g_ok = sample_track(truth, source_t_ns, st.max_age_ns, st.interpolate)
+    """The fused output once it has each fix of a source, beside that fix: for every scored
+    fix stamp, the fused track's first sample strictly after it (at most `st.max_age_ns`
+    later) against the truth at that sample's own stamp, and the source's own error at its
+    stamp. A fix exists only from its stamp on, so the output published before it (or an
+    interpolation into it) is a prediction that could not have used it. `source_t_ns` /
+    `source_err_m` are the source's scored stamps and errors (`score_fixes`); stamps with
+    no fused sample after them are left out of both (`fused_missing`)."""
+    if fused.size == 0:
+        raise ValueError("fused_at_source_stamps: the fused track is empty")
+    nxt = np.searchsorted(fused.t_ns, source_t_ns, side="right")
+    j = np.minimum(nxt, fused.size - 1)
+    f_ok = (nxt < fused.size) & (fused.t_ns[j] - source_t_ns <= st.max_age_ns)
+    g_xy, _, g_ok = sample_track(truth, fused.t_ns[j], st.max_age_ns, st.interpolate)
+    _, _, src_ok = sample_track(truth, source_t_ns, st.max_age_ns, st.interpolate)
     both = f_ok & g_ok
-    fe = np.linalg.norm(f_xy[both] - g_xy[both], axis=1)
+    fe = np.linalg.norm(fused.xy[j[both]] - g_xy[both], axis=1)
     se = np.asarray(source_err_m, dtype=np.float64)[both]
 
     def stats(e: FloatArray) -> dict[str, float | None]:
@@ -645,7 +653,7 @@ def fused_at_source_stamps(
     return {
         "stamps": int(source_t_ns.size),
         "count": int(both.sum()),
-        "fused_missing": int((g_ok & ~f_ok).sum()),
+        "fused_missing": int((src_ok & ~both).sum()),
         "fused": f,
         "source": s,
         "rmse_ratio": ratio(f["rmse"], s["rmse"]),

@@ -645,16 +645,20 @@ def test_pdr_odom_nees_turns_its_covariance_with_the_alignment(tmp_path: Path) -
 
 
 def test_fused_error_at_each_source_s_own_stamps(tmp_path: Path) -> None:
+    """The fused output is scored by its first sample after each fix (the first that could
+    have used it), against the truth at that sample's stamp."""
     t, xy, yaw = walk(n=201)
     truth = write_bag(tmp_path / "in", truth_items(t, xy, yaw))
-    # fused from sample 20 on, 0.1 m off east, 0.5 m at samples 100-109
+    # fused from sample 20 on, 0.1 m off east, 0.5 m at samples 101-109; and 0.9 m off at
+    # each fix stamp 30, 40, ...: predictions the fix at that stamp corrects at once
     off = np.zeros((t.size, 2))
     off[:, 0] = 0.1
-    off[100:110, 0] = 0.5
+    off[101:110, 0] = 0.5
+    k = np.arange(0, t.size, 10)
+    off[k[k >= 30], 0] = 0.9
     j = np.arange(20, t.size)
     items = odom_items("/localization/odom", t[j], xy[j] + off[j], yaw[j])
     # plane fixes every 10 samples from sample 0, 0.2 m off north; the one at 100 is 0.4 m
-    k = np.arange(0, t.size, 10)
     fe = np.full(k.size, 0.2)
     fe[k == 100] = 0.4
     items += fix_items(
@@ -664,12 +668,14 @@ def test_fused_error_at_each_source_s_own_stamps(tmp_path: Path) -> None:
     at = m["fused_at_source_stamps"]
     assert at["fused"] == "/localization/odom"
     c = at["sources"]["/plane_matcher/fix"]
-    used = k >= 20  # the fused output has no estimate before sample 20
+    # the fix at 0 has no fused sample within the 1 s age after it (the first is sample 20,
+    # 2 s later; the fix at 10 is answered by it), the fix at 200 none at all
+    used = (k >= 10) & (k < 200)
     assert c["stamps"] == k.size and c["count"] == used.sum() and c["fused_missing"] == 2
-    ferr = off[k[used], 0]
+    ferr = off[k[used] + 1, 0]
     assert c["fused"]["rmse"] == pytest.approx(float(np.sqrt(np.mean(ferr**2))), abs=1e-4)
-    assert c["fused"]["max"] == pytest.approx(0.5, abs=1e-4)
+    assert c["fused"]["max"] == pytest.approx(0.5, abs=1e-4)  # never the 0.9 m predictions
     assert c["source"]["rmse"] == pytest.approx(float(np.sqrt(np.mean(fe[used] ** 2))), abs=1e-4)
     assert c["source"]["max"] == pytest.approx(0.4, abs=1e-4)
     assert c["max_ratio"] == pytest.approx(0.5 / 0.4, abs=1e-3)
-    assert "at the 19 /plane_matcher/fix stamps" in format_table(m)
+    assert f"at the {used.sum()} /plane_matcher/fix stamps" in format_table(m)
