@@ -261,6 +261,10 @@ pdr_fusion:
     # No restart from a source while another source had a fix accepted this recently (s).
     # Default: 10.0. Range: 0.0 .. 3600.0. [ADVANCED]
     reacquire_quiet_s: 10.0
+    # A start resting on one source is published once a fix of another source is accepted
+    # with it, or after this long with no other source's fix rejected against it in that
+    # time (s; 0: publish from the first fix). Default: 10.0. Range: 0.0 .. 3600.0.
+    start_confirm_s: 10.0
     # Slack of the agreement between a re-acquiring source and the independent source that
     # confirms it (m). Default: 0.3. Range: 0.0 .. 100.0. [ADVANCED]
     reacquire_confirm_m: 0.3

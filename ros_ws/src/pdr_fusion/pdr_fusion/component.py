@@ -216,6 +216,9 @@ PARAMS: tuple[ParamSpec, ...] = (
        "(0: never)", 0, 1000),
     _p("reacquire_quiet_s", 10.0, "no restart from a source while another source had a "
        "fix accepted this recently (s)", 0.0, 3600.0),
+    _p("start_confirm_s", 10.0, "a start resting on one source is published once a fix of "
+       "another source is accepted with it, or after this long with no other source's fix "
+       "rejected against it in that time (s; 0: publish from the first fix)", 0.0, 3600.0),
     _p("gate_prob_plane_matcher", 0.999, "gate of /plane_matcher/fix: accept if the "
        "Mahalanobis distance is within this chi-square probability", 0.5, 1.0 - 1e-12),
     _p("gate_prob_marker_locator", 0.999, "gate of /marker_locator/fix (chi-square "
@@ -322,6 +325,7 @@ def build_configs(cfg: Mapping[str, Any]) -> tuple[PdrConfig, FusionConfig]:
         fix_correlation_time_s=cfg["fix_correlation_time_s"],
         reacquire_after_rejections=cfg["reacquire_after_rejections"],
         reacquire_quiet_s=cfg["reacquire_quiet_s"],
+        start_confirm_s=cfg["start_confirm_s"],
         fix_adaptive_window=cfg["fix_adaptive_window"],
         fix_max_cov_scale=cfg["fix_max_cov_scale"],
         plane_bias_sigma_m=cfg["plane_bias_sigma_m"],
@@ -724,6 +728,11 @@ class PdrFusionComponent(Component):
         values["delta_deg"] = math.degrees(float(f.x[3])) if f.delta_valid else "invalid"
         values["step_length_bias_m"] = float(f.x[4])
         values["walk_offset_deg"] = math.degrees(float(f.x[5]))
+        values["support"] = ", ".join(sorted(f.support))
+        if not f.released:
+            return adapters.WARN, f"{self.name}: filter", (
+                "started from one source, waiting for its confirmation (start_confirm_s): "
+                "no position published"), values
         vio = f.vio_fresh(now_ns)
         imu = self._fresh(IMU, now_ns)
         if vio:

@@ -141,6 +141,7 @@ class FusionConfig:
     fix_correlation_time_s: float = 1.0
     reacquire_after_rejections: int = 5
     reacquire_quiet_s: float = 10.0
+    start_confirm_s: float = 10.0
     fix_adaptive_window: float = 20.0
     fix_max_cov_scale: float = 100.0
     plane_bias_sigma_m: float = 0.2
@@ -292,6 +293,8 @@ class FusionFilter:
         # sources whose unconfirmed hypothesis an independent source overturned: they may
         # come back only as confirmed (accepted by the new state, or the ordinary rules)
         self._overturned: set[str] = set()
+        # the outputs are withheld until the start is confirmed (`_release`)
+        self.released = False
         self.last_mode = "waiting"
 
     # ================================================================== helpers
@@ -365,6 +368,24 @@ class FusionFilter:
                 and (t_ns - self.vio_last.t_ns) * 1e-9 <= self.config.vio_timeout_s)
 
     # ================================================================== time
+    def _release(self, t_ns: int) -> None:
+        """Publish from now on once the start is confirmed: a fix of a second source was
+        accepted with it (`support`), or `start_confirm_s` passed since the start with no
+        fix of another source rejected against it in that time (an independent source that
+        disagrees gets that long to overturn it first, `_overturn`). Once released, the
+        outputs stay on (a restart or an overturn later does not withhold them)."""
+        if self.released or not self.initialized:
+            return
+        c = self.config
+        if len(self.support) >= 2:
+            self.released = True
+            return
+        if (t_ns - self.init_ns) * 1e-9 < c.start_confirm_s:
+            return
+        self.released = not any(
+            src not in self.support and (t_ns - rec.t_ns) * 1e-9 <= c.start_confirm_s
+            for src, rec, *_ in self._recent_rejected)
+
     def advance(self, t_ns: int, imu_fresh: bool) -> None:
         """Random walks from the filter time to t_ns (no-op before the first fix)."""
         if not self.initialized or self.t_ns is None:
@@ -401,6 +422,7 @@ class FusionFilter:
                 q[i] = sigma**2 * (1.0 - phi * phi)
         self._predict(x, F, np.diag(q))
         self._record(t_ns)
+        self._release(t_ns)
 
     # ================================================================== VIO
     def vio(self, pose: VioPose, pdr: PdrHeading | None, imu_fresh: bool) -> str:
@@ -707,6 +729,7 @@ class FusionFilter:
             self.z_m, self.z_var = fx.z, max(fx.z_var, 1e-4)
         counts["accepted"] += 1
         self._record(self.t_ns or now_ns)
+        self._release(self.t_ns or now_ns)
         return FixResult("accepted", d2, thr)
 
     def _fix_cov(self, fx: Fix) -> tuple[FloatArray, bool, float, FloatArray, FloatArray]:
@@ -853,8 +876,9 @@ class FusionFilter:
         rej.append(rec)
         del rej[:-100]
         self._recent_rejected.append((source, *rec))
+        keep_s = max(c.reacquire_quiet_s, c.start_confirm_s)
         while self._recent_rejected and (
-                fx.t_ns - self._recent_rejected[0][1].t_ns) * 1e-9 > c.reacquire_quiet_s:
+                fx.t_ns - self._recent_rejected[0][1].t_ns) * 1e-9 > keep_s:
             self._recent_rejected.popleft()
 
     def _reacquire(self, source: str, fx: Fix, cov: FloatArray, has_yaw: bool,
@@ -1157,6 +1181,7 @@ class FusionFilter:
         self.theta_valid, self.delta_valid = theta_ok, delta_ok
         self.t_ns = max(now_ns, fx.t_ns)
         self.init_ns = self.t_ns
+        self.released = False
         if math.isfinite(fx.z_var) and fx.z_var < 1e3:
             self.z_m, self.z_var = fx.z, max(fx.z_var, 1e-4)
         self.applied_since_ns = None
@@ -1165,6 +1190,7 @@ class FusionFilter:
         self.pending = None
         self._last_fix_ns[source] = fx.t_ns
         self.support = {source}
+        self._release(self.t_ns)
         return FixResult("initialized")
 
     def _init_bias(self, P: FloatArray) -> None:
@@ -1206,11 +1232,13 @@ class FusionFilter:
         self.initialized, self.theta_valid, self.delta_valid = True, True, False
         self.t_ns = max(now_ns, fx.t_ns)
         self.init_ns = self.t_ns
+        self.released = False
         self.applied_since_ns = None
         self.pos_hist.clear()
         self._record(self.t_ns)
         self.pending = None
         self.support = {source}
+        self._release(self.t_ns)
         return FixResult("initialized")
 
     # ================================================================== outputs
@@ -1219,7 +1247,7 @@ class FusionFilter:
         """(x, y, yaw, 3x3 covariance of x, y, yaw) in map, or None before the first fix
         or when no yaw source is valid; with VIO, the position at `vio` (`preview`: a pose
         published at its arrival, before the filter has applied it)."""
-        if not self.initialized:
+        if not self.initialized or not self.released:
             return None
         x, P = self.x, self.P
         if vio is not None and self.theta_valid:
@@ -1265,7 +1293,8 @@ class FusionFilter:
     def map_to_odom(self, pose: VioPose | None = None) -> tuple[float, float, float] | None:
         """(t_x, t_y, theta) of map -> odom: p_map = R(theta) p_odom + t; at the last
         applied VIO pose, or at `pose` (not yet applied, see `preview`) when given."""
-        if not self.initialized or not self.theta_valid or self.vio_last is None:
+        if (not self.initialized or not self.released or not self.theta_valid
+                or self.vio_last is None):
             return None
         th = float(self.x[TH])
         v = self.vio_last

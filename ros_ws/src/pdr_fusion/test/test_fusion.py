@@ -52,8 +52,10 @@ def errors(outs: list[tuple[int, Any]], truth: tuple[np.ndarray, np.ndarray]
 
 
 def test_consistent_on_simulated_data(sim_demo: Path, driver: Drive, truth_of: Truth) -> None:
-    """NEES of the position at 1 Hz within the chi-square bounds of its mean."""
-    comp = fusion()
+    """NEES of the position at 1 Hz within the chi-square bounds of its mean, from the first
+    fix on (start_confirm_s 0: one source, published at once; the first 10 s, the start's
+    own convergence, are part of what is checked, as before the start gate existed)."""
+    comp = fusion(start_confirm_s=0.0)
     src = TruthFixSource({"period_s": 3.0, "sigma_m": 0.15, "yaw_sigma_deg": 2.0, "seed": 3})
     outs = driver([comp, src], sim_demo / "input")
     t, e, c = errors(outs, truth_of(sim_demo / "input"))
@@ -219,9 +221,11 @@ def test_vio_jump_is_absorbed(sim_demo: Path, driver: Drive, truth_of: Truth) ->
 
     outs = driver([comp, src], sim_demo / "input", edit=edit)
     assert comp.fusion.counts["vio_jumps"] == 1
-    t, e, _ = errors(outs, truth_of(sim_demo / "input"))
-    rel = t - min(t)
-    after = (rel > 51 * S) & (rel < 60 * S)
+    truth = truth_of(sim_demo / "input")
+    t, e, _ = errors(outs, truth)
+    rel = t - int(truth[0][0])  # since the recording's start, as `edit` counts
+    after = (rel > 51 * S) & (rel < 60 * S)  # the 9 s after the jump
+    assert after.sum() > 100
     assert float(np.max(np.linalg.norm(e[after], axis=1))) < 1.0
 
 

@@ -355,3 +355,69 @@ def test_a_wrong_twin_start_is_overturned_with_the_right_yaw(seed: int) -> None:
     late = ts >= 10.0
     assert err[late].max() < 0.3, (float(err[late].max()), f.counts)
     assert yerr[late].max() < math.radians(3.0)
+
+
+# ------------------------------------------------------------------ the start's confirmation
+def _started_on_planes() -> tuple[FusionFilter, Callable[[str, float, float], str],
+                                   Callable[[], bool]]:
+    """A filter started from a plane fix at (0, 0), the device still; `step(source, t, x)`
+    feeds VIO and a fix at t; `out()` whether a pose is published."""
+    f = FusionFilter(FusionConfig())
+
+    def vio(t_s: float) -> None:
+        f.vio(VioPose(int(t_s * S), 0.0, 0.0, 0.0, 0.0, 0.0, 0.01), None, False)
+
+    def step(source: str, t_s: float, x: float) -> str:
+        vio(t_s)
+        m = fix_msg(int(t_s * S), np.array([x, 0.0]), 0.0,
+                    np.diag([0.05**2, 0.05**2, math.radians(1.0) ** 2]))
+        fx, _ = fix_from_msg(int(t_s * S), m)
+        assert fx is not None
+        return f.fix(source, fx, None, 0.0, int(t_s * S), False).status
+
+    def out() -> bool:
+        return f.pose(f.vio_last, None, 0.0) is not None and f.map_to_odom() is not None
+
+    assert step("plane_matcher", 0.0, 0.0) == "initialized"
+    return f, step, out
+
+
+def test_a_start_on_one_source_is_withheld_until_confirmed() -> None:
+    """Nothing is published while the start rests on one source: a second source's accepted
+    fix releases it at once; alone, it is released after start_confirm_s (10 s)."""
+    f, step, out = _started_on_planes()
+    for t in (1.0, 2.0, 3.0):
+        assert step("plane_matcher", t, 0.0) == "accepted"
+        assert not out()
+    assert step("marker_locator", 3.5, 0.02) == "accepted"
+    assert out() and f.support == {"plane_matcher", "marker_locator"}
+
+    f, step, out = _started_on_planes()
+    t = 1.0
+    while t < 9.9:
+        step("plane_matcher", t, 0.0)
+        assert not out(), t
+        t += 0.5
+    step("plane_matcher", 10.0, 0.0)
+    assert out()
+
+
+def test_a_start_another_source_contradicts_stays_withheld() -> None:
+    """Marker fixes 5 m off, rejected (the device is still: no VIO motion to overturn the
+    planes with), keep the planes' start withheld until start_confirm_s has passed without
+    such a contradiction; a contradiction after the release does not withhold it again."""
+    f, step, out = _started_on_planes()
+    t = 0.5
+    while t <= 8.0:
+        step("plane_matcher", t, 0.0)
+        if t >= 3.0:
+            assert step("marker_locator", t, 5.0) == "rejected"
+        t += 0.5
+    while t < 17.9:
+        step("plane_matcher", t, 0.0)
+        assert not out(), t
+        t += 0.5
+    step("plane_matcher", 18.5, 0.0)
+    assert out()
+    assert step("marker_locator", 19.0, 5.0) == "rejected"
+    assert out()
