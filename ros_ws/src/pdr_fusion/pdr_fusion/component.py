@@ -187,6 +187,9 @@ PARAMS: tuple[ParamSpec, ...] = (
        "metres) (m; 0: none)", 0.0, 100.0),
     _p("plane_bias_time_s", 30.0, "correlation time of that error (s; first-order "
        "Gauss-Markov)", 0.1, 1e6),
+    _p("plane_yaw_bias_sigma_deg", 1.5, "steady-state sigma of the plane matcher's slowly "
+       "varying yaw error (the same planes give the same orientation error for tens of "
+       "seconds; a state of the filter with plane_bias_time_s; deg, 0: none)", 0.0, 45.0),
     _p("marker_bias_sigma_m", 0.1, "steady-state sigma of the marker locator's slowly "
        "varying position error, a state of the filter like the plane matcher's (its fixes "
        "share one heading tracker's and one tag's error for tens of seconds) (m; 0: none)",
@@ -330,6 +333,7 @@ def build_configs(cfg: Mapping[str, Any]) -> tuple[PdrConfig, FusionConfig]:
         fix_max_cov_scale=cfg["fix_max_cov_scale"],
         plane_bias_sigma_m=cfg["plane_bias_sigma_m"],
         plane_bias_time_s=cfg["plane_bias_time_s"],
+        plane_yaw_bias_sigma_rad=rad(cfg["plane_yaw_bias_sigma_deg"]),
         marker_bias_sigma_m=cfg["marker_bias_sigma_m"],
         marker_yaw_bias_sigma_rad=rad(cfg["marker_yaw_bias_sigma_deg"]),
         marker_bias_time_s=cfg["marker_bias_time_s"],

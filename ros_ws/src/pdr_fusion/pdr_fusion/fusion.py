@@ -92,14 +92,14 @@ from indoorloc_core.geometry import wrap_angle
 
 FloatArray = NDArray[np.float64]
 
-PX, PY, TH, DL, BL, MU, BX, BY, VX, VY, MX, MY, MT = range(13)
-DIM = 13
+PX, PY, TH, DL, BL, MU, BX, BY, VX, VY, MX, MY, MT, BT = range(14)
+DIM = 14
 #: the source whose fixes carry the slowly varying offset b
 BIASED_SOURCE = "plane_matcher"
 SOURCES = ("plane_matcher", "marker_locator", "relocalization")
 #: per source, its bias states: (x, y) position offset, yaw offset (None: none)
 SOURCE_BIAS: dict[str, tuple[tuple[int, int] | None, int | None]] = {
-    "plane_matcher": ((BX, BY), None),
+    "plane_matcher": ((BX, BY), BT),
     "marker_locator": ((MX, MY), MT),
     "relocalization": (None, None),
 }
@@ -146,6 +146,7 @@ class FusionConfig:
     fix_max_cov_scale: float = 100.0
     plane_bias_sigma_m: float = 0.2
     plane_bias_time_s: float = 30.0
+    plane_yaw_bias_sigma_rad: float = math.radians(1.5)
     marker_bias_sigma_m: float = 0.1
     marker_yaw_bias_sigma_rad: float = math.radians(10.0)
     marker_bias_time_s: float = 30.0
@@ -321,9 +322,11 @@ class FusionFilter:
 
     def _gauss_markov(self) -> list[tuple[tuple[int, ...], float, float]]:
         """(state indices, steady-state sigma, correlation time) of the Gauss-Markov states:
-        the plane bias b, VIO's drift v, the marker bias m (position) and m_yaw."""
+        the plane bias b (position) and b_yaw, VIO's drift v, the marker bias m (position)
+        and m_yaw."""
         c = self.config
         out = [((BX, BY), c.plane_bias_sigma_m, c.plane_bias_time_s),
+               ((BT,), c.plane_yaw_bias_sigma_rad, c.plane_bias_time_s),
                ((VX, VY), c.vio_drift_sigma, c.vio_drift_time_s),
                ((MX, MY), c.marker_bias_sigma_m, c.marker_bias_time_s),
                ((MT,), c.marker_yaw_bias_sigma_rad, c.marker_bias_time_s)]
@@ -1121,7 +1124,7 @@ class FusionFilter:
         """A state x = z + D b taken from a fix whose bias states b have the covariance Sb
         (diagonal, in P): cov(x) = R + D Sb D', cov(x, b) = D Sb (in place)."""
         sb = np.zeros((DIM, DIM))
-        for i in (BX, BY, MX, MY, MT):
+        for i in (BX, BY, BT, MX, MY, MT):
             sb[i, i] = P[i, i]
         ds = D @ sb
         P += ds @ D.T + ds + ds.T
@@ -1224,7 +1227,7 @@ class FusionFilter:
         P[TH, TH] = sig**2 + (0.02 * float(np.hypot(*do)) / float(np.hypot(*dm))) ** 2
         P[BL, BL] = c.length_bias_sigma0_m**2
         P[MU, MU] = c.mount_sigma0_rad**2
-        for i in (BX, BY, VX, VY, MX, MY, MT):
+        for i in (BX, BY, BT, VX, VY, MX, MY, MT):
             P[i, :] = P[:, i] = 0.0
         self._init_bias(P)
         self._couple_bias(P, self._bias_rows(source, np.zeros(2), ()))

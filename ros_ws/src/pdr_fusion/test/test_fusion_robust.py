@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from indoorloc_core import msgs
-from indoorloc_core.geometry import quat_from_yaw
+from indoorloc_core.geometry import quat_from_yaw, wrap_angle
 from pdr_fusion.adapters import fix_from_msg
 from pdr_fusion.fusion import FusionConfig, FusionFilter, VioPose
 
@@ -421,3 +421,42 @@ def test_a_start_another_source_contradicts_stays_withheld() -> None:
     assert out()
     assert step("marker_locator", 19.0, 5.0) == "rejected"
     assert out()
+
+
+# ------------------------------------------------------------------ the plane yaw bias
+def _plane_yaw_biased_run(cfg: FusionConfig, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Planes only, their yaw 2 deg off for the whole walk (the same planes, the same
+    orientation error) while claiming 0.5 deg; (yaw errors, yaw sigmas) of the filter at
+    every VIO pose after 20 s."""
+    w = walk(seed, duration_s=90.0)
+    rng = np.random.default_rng(300 + seed)
+    f = FusionFilter(cfg)
+    errs, sigs = [], []
+    for k, t_s in enumerate(w.t):
+        t_ns = int(round(t_s * 1e9))
+        f.vio(VioPose(t_ns, float(w.p[k, 0]), float(w.p[k, 1]), 0.0, float(w.yaw[k]),
+                      float(w.yaw[k]), 0.01), None, False)
+        if k % 5 == 0:
+            s, sy = 0.05, math.radians(0.5)
+            m = fix_msg(t_ns, w.p[k] + rng.normal(0.0, s, 2),
+                        float(w.yaw[k] + math.radians(2.0) + rng.normal(0.0, sy)),
+                        np.diag([s * s, s * s, sy * sy]))
+            fx, _ = fix_from_msg(t_ns, m)
+            assert fx is not None
+            f.fix("plane_matcher", fx, None, 0.0, t_ns, False)
+        if t_s >= 20.0 and f.initialized:
+            errs.append(float(wrap_angle(f.x[2] - 0.0)))  # odom = map here: theta's truth 0
+            sigs.append(math.sqrt(float(f.P[2, 2])))
+    return np.array(errs), np.array(sigs)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_persistent_plane_yaw_error_is_covered_by_the_heading_sigma(seed: int) -> None:
+    """With the plane matcher's slowly varying yaw error a state (plane_yaw_bias_sigma_deg
+    1.5), the heading's sigma covers a 2 deg plane yaw error the fixes do not own up to
+    (|error| within 3 sigma); without the state the filter averages the fixes as independent
+    and claims far less (the error beyond 3 sigma)."""
+    e, s = _plane_yaw_biased_run(FusionConfig(), seed)
+    assert np.all(np.abs(e) <= 3.0 * s), float(np.max(np.abs(e) / s))
+    e0, s0 = _plane_yaw_biased_run(FusionConfig(plane_yaw_bias_sigma_rad=0.0), seed)
+    assert float(np.median(np.abs(e0) / s0)) > 3.0
