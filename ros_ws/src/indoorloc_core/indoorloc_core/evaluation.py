@@ -470,6 +470,7 @@ def _empty_entry(spec_label: str, topic: str, kind: str, frame: str) -> dict[str
         "fix_error_m": None,
         "nees_position": None,
         "nees_pose": None,
+        "error_memory": None,
         "updates": None,
         "alignment": None,
         "note": None,
@@ -610,6 +611,67 @@ def pose_nees(
         "in_95": float((nees <= CHI2_3_95).mean()) if nees.size else None,
         "bound_95": CHI2_3_95,
     }
+
+
+#: lags (s) at which `error_memory` reports the share of a fix source's error still shared
+MEMORY_LAGS_S = (1.0, 10.0, 30.0)
+
+
+def shared_share(t_ns: IntArray, w: FloatArray, lag_s: float) -> float | None:
+    """The share of normalised error variance two fixes `lag_s` apart still have in common:
+    sum_i w_i . w_j(i) / sum_i w_i . w_i over the fixes i that have a later one j(i), the
+    first at least `lag_s` and at most 1.5 `lag_s` later (`w`: (N, k) errors, each divided
+    by its own sigma). 1: one slowly varying error; 0: independent fixes. None without a
+    pair."""
+    lo = np.searchsorted(t_ns, t_ns + int(lag_s * _NS), side="left")
+    ok = lo < t_ns.size
+    j = np.minimum(lo, t_ns.size - 1)
+    ok &= t_ns[j] - t_ns <= int(1.5 * lag_s * _NS)
+    if not ok.any():
+        return None
+    w = w.reshape(t_ns.size, -1)
+    den = float(np.einsum("ni,ni->", w[ok], w[ok]))
+    return float(np.einsum("ni,ni->", w[ok], w[j[ok]])) / den if den > 0.0 else None
+
+
+def error_memory(
+    track: Track2D, cov_xy: FloatArray, cov_yaw: FloatArray | None, truth: Track2D,
+    st: Settings,
+) -> dict[str, Any] | None:
+    """How long a fix source's errors last, and its heading's own score: the position errors
+    whitened by each fix's x-y covariance (Cholesky) and the yaw errors divided by each fix's
+    yaw sigma, their `shared_share` at each of `MEMORY_LAGS_S`, and the yaw error's RMS (deg)
+    and mean normalised square (1 dof: 1 when the yaw variance is right) over the fixes
+    that carry a heading. A filter that takes such fixes as independent is right only where
+    the share is near 0; a share near 1 over tens of seconds is one slowly varying error (a
+    bias state's job). None without a scored fix."""
+    g_xy, g_yaw, ok = sample_track(truth, track.t_ns, st.max_age_ns, st.interpolate)
+    p = np.asarray(cov_xy, dtype=np.float64).reshape(-1, 2, 2)
+    p = 0.5 * (p + np.swapaxes(p, 1, 2))
+    with np.errstate(invalid="ignore"):
+        good = ok & np.isfinite(p).all(axis=(1, 2)) & (p[:, 0, 0] > 0.0)
+    good[good] = np.linalg.eigvalsh(p[good]).min(axis=1) > 0.0
+    if not good.any():
+        return None
+    t = track.t_ns[good]
+    e = track.xy[good] - g_xy[good]
+    w = np.linalg.solve(np.linalg.cholesky(p[good]), e[:, :, None])[:, :, 0]
+    out: dict[str, Any] = {
+        "lags_s": list(MEMORY_LAGS_S),
+        "position_shared": [shared_share(t, w, lag) for lag in MEMORY_LAGS_S],
+        "yaw_shared": None, "yaw_rmse_deg": None, "yaw_nees": None,
+    }
+    if cov_yaw is not None:
+        vy = np.asarray(cov_yaw, dtype=np.float64).reshape(-1, 3)[:, 2]
+        with np.errstate(invalid="ignore"):
+            hy = ok & np.isfinite(vy) & (vy > 0.0) & (vy < YAW_UNKNOWN_RAD2)
+        if hy.any():
+            ey = _wrap(track.yaw[hy] - g_yaw[hy])
+            z = ey / np.sqrt(vy[hy])
+            out["yaw_shared"] = [shared_share(track.t_ns[hy], z, lag) for lag in MEMORY_LAGS_S]
+            out["yaw_rmse_deg"] = float(np.degrees(np.sqrt(np.mean(ey * ey))))
+            out["yaw_nees"] = float(np.mean(z * z))
+    return out
 
 
 def rotate_cov_xy(cov_xy: FloatArray, yaw_rad: float) -> FloatArray:
@@ -867,6 +929,8 @@ def evaluate(
                 entry["nees_position"] = position_nees(track, s.cov_xy, truth, st)[0]
                 if spec.kind == "fix" and s.cov_yaw is not None:
                     entry["nees_pose"] = pose_nees(track, s.cov_xy, s.cov_yaw, truth, st)
+                if spec.kind == "fix":
+                    entry["error_memory"] = error_memory(track, s.cov_xy, s.cov_yaw, truth, st)
         err = np.full(truth.size, np.nan)
         c_err = np.full(ckpts.t_ns.size, np.nan)
         if track is not None:

@@ -679,3 +679,28 @@ def test_fused_error_at_each_source_s_own_stamps(tmp_path: Path) -> None:
     assert c["source"]["max"] == pytest.approx(0.4, abs=1e-4)
     assert c["max_ratio"] == pytest.approx(0.5 / 0.4, abs=1e-3)
     assert f"at the {used.sum()} /plane_matcher/fix stamps" in format_table(m)
+
+
+def test_error_memory_tells_a_bias_from_white_noise(tmp_path: Path) -> None:
+    """Fixes 0.3 m off in one direction for the whole walk share all of their normalised
+    error at every lag; independent 0.1 m noise shares about none of it; the yaw's RMS and
+    normalised square against a hand computation."""
+    t, xy, yaw = walk(n=601)
+    truth = write_bag(tmp_path / "in", truth_items(t, xy, yaw))
+    rng = np.random.default_rng(4)
+    k = np.arange(0, t.size, 5)  # 2 Hz
+    ey = rng.normal(0.0, math.radians(2.0), k.size)
+    biased = xy[k] + np.array([0.3, 0.0])
+    white = xy[k] + rng.normal(0.0, 0.1, (k.size, 2))
+    items = fix_items("/plane_matcher/fix", t[k], biased, yaw[k] + ey)
+    items += fix_items("/marker_locator/fix", t[k], white, yaw[k])
+    m = evaluate(write_bag(tmp_path / "out", items), truth)
+    pl = src(m, "/plane_matcher/fix")["error_memory"]
+    mk = src(m, "/marker_locator/fix")["error_memory"]
+    assert pl["lags_s"] == [1.0, 10.0, 30.0]
+    assert pl["position_shared"] == pytest.approx([1.0, 1.0, 1.0], abs=1e-6)
+    assert all(abs(v) < 0.2 for v in mk["position_shared"])
+    assert pl["yaw_rmse_deg"] == pytest.approx(math.degrees(math.sqrt(np.mean(ey * ey))),
+                                                abs=1e-3)
+    var = float(COV[5, 5])  # fix_items' yaw variance
+    assert pl["yaw_nees"] == pytest.approx(float(np.mean(ey * ey)) / var, rel=1e-3)

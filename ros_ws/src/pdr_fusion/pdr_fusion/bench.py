@@ -204,6 +204,7 @@ def summarize_metrics(m: dict[str, Any]) -> dict[str, Any]:
             "count": s["fix_count"] if s["kind"] == "fix" else s["scored_samples"],
             "nees_mean": nees.get("mean"), "nees_in95": nees.get("in_95"),
             "nees_pose_mean": pose.get("mean"),
+            "memory": s.get("error_memory"),
         }
     f = srcs.get(FUSED)
     if f is None or not f["scored_samples"]:
@@ -673,6 +674,7 @@ def print_fusion(summary: dict[str, Any]) -> None:
                  f"{_fmt(v['rmse_ratio'], '.2f'):>6} {_fmt(v['max_ratio'], '.2f'):>6}")
         if a["failed"]:
             _say(f"{scenario:<18} {group:<8} seeds without a fused output: {a['failed']}")
+    _print_memory(allin)
     others = [r for r in rows if r["subset"] != "all"]
     if others:
         _print_subsets(others)
@@ -687,6 +689,38 @@ def print_fusion(summary: dict[str, Any]) -> None:
         _say(f"  {v['verdict']:<4} [{v['group']}] {v['goal']}{extra}")
     for n in summary["notes"]:
         _say(f"  note: {n}")
+
+
+def _memory_cell(r: dict[str, Any], name: str) -> str:
+    """`shared 1/10/30 s | yaw RMS deg, NIS, shared at 10 s` of one fix source's
+    `error_memory` (docs/evaluation.md), or blanks."""
+    m = (r.get("sources", {}).get(name) or {}).get("memory")
+    if not m:
+        return f"{'-':>14} {'-':>17}"
+    sh = "/".join(_fmt(v, ".2f") for v in m["position_shared"])
+    ys = m["yaw_shared"][1] if m["yaw_shared"] else None
+    yaw = f"{_fmt(m['yaw_rmse_deg'], '.2f')}/{_fmt(m['yaw_nees'], '.2f')}/{_fmt(ys, '.2f')}"
+    return f"{sh:>14} {yaw:>17}"
+
+
+def _print_memory(rows: list[dict[str, Any]]) -> None:
+    """How long each fix source's errors last (the evaluation's `error_memory`): the share
+    of the normalised position error two fixes 1 / 10 / 30 s apart have in common, and the
+    yaw error's RMS (deg), mean normalised square (1 is right) and share at 10 s."""
+    _say("")
+    _say("fix errors' memory, per recording: pos = share of the normalised position error "
+         "still common to fixes 1/10/30 s apart (0: independent, 1: one slowly varying "
+         "error); yaw = RMS deg / mean normalised square (1 is right) / share at 10 s")
+    head = (f"{'scenario':<18} {'group':<8} {'seed':>5}  {'plane pos':>14} {'plane yaw':>17}  "
+            f"{'marker pos':>14} {'marker yaw':>17}")
+    _say(head)
+    _say("-" * len(head))
+    for r in rows:
+        if r["status"] != "ok":
+            continue
+        seed = "-" if r["seed"] is None else str(r["seed"])
+        _say(f"{r['scenario']:<18} {r['group']:<8} {seed:>5}  {_memory_cell(r, 'plane')}  "
+             f"{_memory_cell(r, 'marker')}")
 
 
 def _print_subsets(rows: list[dict[str, Any]]) -> None:

@@ -93,7 +93,8 @@ def test_summary_picks_the_best_source_and_its_ratio() -> None:
     assert (s["rmse_ratio"], s["max_ratio"]) == (1.2, 0.9)
     assert s["sources"]["plane"] == {"topic": "/plane_matcher/fix", "rmse_m": 0.3,
                                      "max_m": 0.6, "count": 10, "nees_mean": 1.5,
-                                     "nees_in95": 0.9, "nees_pose_mean": 2.5}
+                                     "nees_in95": 0.9, "nees_pose_mean": 2.5,
+                                     "memory": None}
     assert s["sources"]["fused"]["rmse_m"] == 0.1 and s["ckpt_max_m"] == 0.3
     m = _metrics(0.3, 0.2, {})
     m["sources"]["/marker_locator/fix"]["fix_count"] = 0  # no marker fixes: plane is best
