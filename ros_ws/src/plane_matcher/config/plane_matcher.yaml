@@ -55,6 +55,13 @@ plane_matcher:
     # odom frame under old planes. sigma = hypot(plane_noise_m, plane_drift_per_m * d) (m/m).
     # Default: 0.02.
     plane_drift_per_m: 0.02
+    # A plane the detector re-observed (an ADD that extends it: the detector extends a plane
+    # only through a view within its association tolerance of the plane's line, so the
+    # drift across it since then is bounded) counts as no older than this plus the metres
+    # walked since, both for its sigma above and for max_plane_path_m: a wall seen again on
+    # a second lap stays in the working set. A large value (1e9) turns this off (m).
+    # Default: 5.0. [ADVANCED]
+    reobserved_age_m: 5.0
     # The published covariance (not the matching) counts the drift all old planes share at
     # the rate VIO really drifts, measured from the change of the accepted transforms
     # between two of them this far apart in metres walked (up to twice it; drift_rate.py);
@@ -63,6 +70,13 @@ plane_matcher:
     # The measured drift rate is a running average over about this distance walked (m).
     # Default: 30.0.
     drift_average_m: 30.0
+    # The published covariance also counts VIO drift as correlated (linear in distance, not
+    # sqrt): along a direction that no fresh plane (registered in the last few metres) has
+    # constrained for D metres walked, e.g. along a corridor whose only cross walls were
+    # seen long ago, the fix's position sigma is at least the measured drift rate x D
+    # (drift_rate.StaleDirections). false = the match's own covariance only. Default: true.
+    # [ADVANCED]
+    stale_drift_cov: true
     # A plane update that turns its line by more than this re-registers it (deg); a plane that
     # only grows along its line keeps its registration. Default: 0.5. [ADVANCED]
     line_change_deg: 0.5
@@ -104,6 +118,13 @@ plane_matcher:
     # ... and this inlier support: inliers weighted by their reliability min(1,
     # plane_noise_m / sigma), so a fresh plane counts 1, a stale one less (-). Default: 2.0.
     min_support: 2.0
+    # ... but while tracking, a match needs only this inlier support (with min_inliers,
+    # min_fresh_fraction and the prior's gate still applied): the detector registers a
+    # wall's line once and only extends it, so on a long straight every wall ages with the
+    # distance walked and the support of a good lock decays below min_support although its
+    # inliers agree with the prior; relocking (min_support) is what needs the margin (-).
+    # Default: 0.5.
+    track_min_support: 0.5
     # ... and at least this fraction of the fresh planes (reliability weight >= 0.5, i.e.
     # registered in the last few metres) must be inliers: a transform only old planes
     # support no longer describes where the device is (-). Default: 0.5.

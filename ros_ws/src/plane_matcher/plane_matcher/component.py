@@ -20,6 +20,7 @@ them only to choose among its own candidates while relocalizing."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections import deque
@@ -33,7 +34,7 @@ from indoorloc_core import msgs
 from indoorloc_core.component import Component, Output, ParamSpec
 from indoorloc_core.geometry import quat_from_yaw, wrap_angle, yaw_from_quat
 
-from .drift_rate import DriftRateEstimator
+from .drift_rate import DriftRateEstimator, StaleDirections
 from .errors import PlaneMatcherError
 from .matcher import MatchConfig
 from .model import ModelConfig, WallModel
@@ -236,11 +237,17 @@ PARAMS: tuple[ParamSpec, ...] = (
        "(m)", 0.001, 1.0),
     _p("plane_drift_per_m", 0.02, "noise added per metre walked since a plane's line was "
        "registered (VIO drift, m/m)", 0.0, 1.0),
+    _p("reobserved_age_m", 5.0, "a plane the detector re-observed (extended: its view agreed "
+       "with the line) counts as no older than this plus the metres walked since, for its "
+       "noise and for max_plane_path_m (m); a large value turns this off", 0.0, 1e9),
     _p("drift_pair_m", 10.0, "published covariance: the VIO drift rate is measured from the "
        "change of accepted transforms this far apart in metres walked (up to twice it); 0 = "
        "keep plane_drift_per_m (m)", 0.0, 1000.0),
     _p("drift_average_m", 30.0, "published covariance: the measured drift rate is averaged "
        "over about this distance walked (m)", 0.1, 10000.0),
+    _p("stale_drift_cov", True, "published covariance: along a direction no fresh plane has "
+       "constrained for D metres walked (along a corridor), the position sigma is at least "
+       "the measured drift rate x D (VIO drift is correlated: linear in D)"),
     _p("line_change_deg", 0.5, "a plane update that turns its line by more than this (deg) "
        "re-registers it", 0.0, 45.0),
     _p("line_change_m", 0.02, "... or moves it sideways by more than this (m)", 0.0, 5.0),
@@ -265,6 +272,9 @@ PARAMS: tuple[ParamSpec, ...] = (
     _p("min_inliers", 4, "a match needs at least this many inlier planes", 2, 1000),
     _p("min_support", 2.0, "... and this inlier support: inliers weighted by reliability "
        "min(1, plane_noise_m / sigma), so a fresh plane counts 1", 0.0, 1000.0),
+    _p("track_min_support", 0.5, "... but while tracking, this support (the planes of a long "
+       "straight age with the distance walked: a good lock's support decays there)",
+       0.0, 1000.0),
     # refinement
     _p("min_fresh_fraction", 0.5, "... and at least this fraction of the fresh planes (weight "
        ">= 0.5: registered in the last few metres) must be inliers", 0.0, 1.0),
@@ -396,6 +406,7 @@ def configs_from_params(p: Mapping[str, Any]) -> Configs:
     tracker = TrackerConfig(
         min_inliers=p["min_inliers"],
         min_support=p["min_support"],
+        track_min_support=p["track_min_support"],
         min_fresh_fraction=p["min_fresh_fraction"],
         ambiguity_ratio=p["ambiguity_ratio"],
         confirm_updates=p["confirm_updates"],
@@ -431,6 +442,7 @@ def configs_from_params(p: Mapping[str, Any]) -> Configs:
         max_path_m=p["max_plane_path_m"],
         noise_m=p["plane_noise_m"],
         drift_per_m=p["plane_drift_per_m"],
+        reobserved_age_m=p["reobserved_age_m"],
     )
     return Configs(model, match, tracker, working)
 
@@ -487,6 +499,8 @@ class PlaneMatcherComponent(Component):
         # the VIO drift rate the published covariance counts (drift_rate.py)
         self.drift = DriftRateEstimator(c["plane_drift_per_m"], c["drift_pair_m"],
                                         c["drift_average_m"])
+        # the drift along directions only old planes constrain (drift_rate.py)
+        self.stale = StaleDirections()
         self.model: WallModel | None = None
         self._map_key = b""
         self.model_build_s = 0.0
@@ -692,8 +706,10 @@ class PlaneMatcherComponent(Component):
                                   outside)
         if dec.accepted and dec.x is not None:
             self.drift.add(self.path_m, anchor, dec.x)
+            dec = self._stale_floor(dec)
         elif dec.state == LOST:
             self.drift.reset_pairs()
+            self.stale.reset()
         outs = self._outputs(pose, dec) if dec.accepted else []
         self.records.append(UpdateRecord(
             pose.stamp_ns, dec.status, dec.mode, dec.state, dec.n_planes, dec.inliers,
@@ -703,6 +719,19 @@ class PlaneMatcherComponent(Component):
         for o in outs:
             self.counters.bump(self.counters.emitted, o.topic)
         return outs
+
+    def _stale_floor(self, dec: Decision) -> Decision:
+        """An accepted decision whose position covariance is at least the drift accumulated
+        along the directions no fresh plane has constrained since (`StaleDirections`, at
+        the measured drift rate)."""
+        if not self.config["stale_drift_cov"] or dec.cov is None or dec.fresh_info is None:
+            return dec
+        rate = (self.drift.rate_per_m if self.config["drift_pair_m"] > 0.0
+                else self.config["plane_drift_per_m"])
+        c = self.stale.update(self.path_m, rate, dec.fresh_info)
+        cov = dec.cov.copy()
+        cov[:2, :2] = StaleDirections.floor(cov[:2, :2], c)
+        return dataclasses.replace(dec, cov=cov)
 
     def _outputs(self, pose: Pose2D, dec: Decision) -> list[Output]:
         """The correction and (when tight enough) the fix of an accepted decision."""

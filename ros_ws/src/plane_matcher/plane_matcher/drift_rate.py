@@ -28,6 +28,8 @@ from __future__ import annotations
 import math
 from collections import deque
 
+import numpy as np
+
 from .segments import FloatArray
 
 #: a transform change faster than this (m per metre walked) is a relock, not VIO drift
@@ -89,3 +91,68 @@ class DriftRateEstimator:
             else:
                 self.rejected += 1
         hist.append((float(path_m), ax, ay, cx, cy, yaw))
+
+
+def _psd_sqrt(c: FloatArray) -> FloatArray:
+    """The symmetric square root of a symmetric positive semi-definite matrix."""
+    lam, vec = np.linalg.eigh(0.5 * (c + c.T))
+    return np.asarray((vec * np.sqrt(np.maximum(lam, 0.0))) @ vec.T, dtype=np.float64)
+
+
+class StaleDirections:
+    """The position error along directions that only old planes constrain (ROS-free).
+
+    VIO drift is correlated: over D metres walked the odom frame slides by about
+    rate x D, not rate x sqrt(D). A fix whose position along some direction (along a
+    corridor) is held only by planes registered long ago, or by the prior, carries the
+    drift accumulated since that direction was last constrained by fresh planes, while the
+    match's own covariance (the old planes' shared drift from their ages, the prior's
+    random walk) can claim less. The state is a 2x2 square root L of that error's
+    covariance in the map frame; between two accepted fixes it grows linearly in the
+    distance walked and shrinks where the fresh planes' information F (their rows in the
+    match, `Candidate.fresh_position_information`) constrains it:
+
+        L' = L + rate x dd x I,  C = L' L'                     (sigma grows linearly)
+        C+ = C - C H (I + H C H)^-1 H C,  F = H H               (= (C^-1 + F)^-1)
+        L  = sqrt(C+)
+
+    The published position covariance P is raised to at least C+ along C+'s eigenvectors
+    (`floor`): where the match already claims more (the old planes' drift term), nothing is
+    added, so the two are not counted twice. `reset` when the lock is lost."""
+
+    def __init__(self) -> None:
+        self._root = np.zeros((2, 2))
+        self._path: float | None = None
+
+    def reset(self) -> None:
+        self._root = np.zeros((2, 2))
+        self._path = None
+
+    def update(self, path_m: float, rate_per_m: float, fresh_info: FloatArray) -> FloatArray:
+        """One accepted fix at `path_m` metres walked; returns C+ (2, 2), m^2."""
+        dd = 0.0 if self._path is None else max(0.0, float(path_m) - self._path)
+        self._path = float(path_m)
+        root = self._root + max(float(rate_per_m), 0.0) * dd * np.eye(2)
+        c = root @ root
+        f = np.asarray(fresh_info, dtype=np.float64)
+        if not np.isfinite(f).all():
+            f = np.zeros((2, 2))
+        h = _psd_sqrt(f)
+        hc = h @ c
+        c_post = c - hc.T @ np.linalg.solve(np.eye(2) + hc @ h, hc)
+        c_post = 0.5 * (c_post + c_post.T)
+        self._root = _psd_sqrt(c_post)
+        return c_post
+
+    @staticmethod
+    def floor(pos_cov: FloatArray, c: FloatArray) -> FloatArray:
+        """`pos_cov` (2, 2) raised to at least `c` along each eigenvector u of c:
+        P + sum_u max(0, c_u - u' P u) u u'."""
+        lam, vec = np.linalg.eigh(0.5 * (c + c.T))
+        out = np.array(pos_cov, dtype=np.float64)
+        for k in range(2):
+            u = vec[:, k]
+            extra = float(lam[k]) - float(u @ out @ u)
+            if extra > 0.0:
+                out = out + extra * np.outer(u, u)
+        return out

@@ -197,6 +197,18 @@ class Candidate:
             out[3, 3] = 1e-12
         return out
 
+    def fresh_position_information(self, fresh: BoolArray) -> FloatArray:
+        """(2, 2) the information on the device position (map frame, m^-2) of the rows of
+        the detections `fresh` (M,) that the covariance keeps (`refine`'s line rows and
+        two-sided extent rows, with the estimate's weights / kappa), the heading taken as
+        known; zeros without rows."""
+        if self.fix_args is None or self.fix_args[3] is None:
+            return np.zeros((2, 2))
+        _, jac, w, _, in_cov, _, row_det = self.fix_args[3]
+        sel = in_cov & np.asarray(fresh, dtype=bool)[row_det]
+        j = jac[sel, 0:2]
+        return np.asarray((j.T * (w[sel] / max(1.0, self.chi2_red))) @ j, dtype=np.float64)
+
     @property
     def fresh_fraction(self) -> float:
         """Fraction of the fresh detections that are inliers (1 when there are none)."""

@@ -10,7 +10,12 @@ frame) are dropped and counted by reason; they never remove a good plane.
 Each plane also remembers its *line epoch*: the VIO path length at which its line (angle
 and offset) last changed. A plane whose footprint only grows along its line keeps its
 epoch; the matcher inflates the noise of a plane with the distance walked since then, since
-VIO drift has moved the odom frame under it since it was registered."""
+VIO drift has moved the odom frame under it since it was registered. It also remembers
+the path length at which it was last *re-observed* (any ADD of it: the detector extended it
+through the current VIO pose, which it does only while the view lies within its
+association tolerance of the plane's line): `working_set` counts a re-observed plane as no
+older than `reobserved_age_m` plus the metres walked since, so a wall seen again on a
+second lap is not thrown away as registered too long ago."""
 
 from __future__ import annotations
 
@@ -131,6 +136,7 @@ class _Plane:
     update_ns: int
     epoch_ns: int
     epoch_path_m: float
+    seen_path_m: float  # path length at its last ADD (re-observation)
 
 
 class PlaneSet:
@@ -145,6 +151,7 @@ class PlaneSet:
         self.drops: dict[str, int] = {}
         self.messages = 0
         self._cache: tuple[list[PlaneKey], FloatArray, FloatArray, FloatArray] | None = None
+        self._seen: FloatArray | None = None
 
     def __len__(self) -> int:
         return len(self._planes)
@@ -181,15 +188,17 @@ class PlaneSet:
             elif u.segment is not None:
                 old = self._planes.get(u.key)
                 if old is None:
-                    self._planes[u.key] = _Plane(u.segment, stamp_ns, stamp_ns, stamp_ns, path_m)
+                    self._planes[u.key] = _Plane(u.segment, stamp_ns, stamp_ns, stamp_ns, path_m,
+                                                 path_m)
                 else:
                     if self._line_changed(old.seg, u.segment):
                         old.epoch_ns, old.epoch_path_m = stamp_ns, path_m
                     old.seg = u.segment
                     old.update_ns = stamp_ns
+                    old.seen_path_m = path_m
                 changed += 1
         if changed:
-            self._cache = None
+            self._cache = self._seen = None
         return changed
 
     def _line_changed(self, a: tuple[float, ...], b: tuple[float, ...]) -> bool:
@@ -220,6 +229,15 @@ class PlaneSet:
             self._cache = (keys, segs, ep, up)
         return self._cache
 
+    def seen_paths(self) -> FloatArray:
+        """(N,) the path length at each live plane's last re-observation (ADD), in the
+        order of `arrays`."""
+        if self._seen is None:
+            keys = self.arrays()[0]
+            self._seen = np.array([self._planes[k].seen_path_m for k in keys],
+                                  dtype=np.float64)
+        return self._seen
+
 
 @dataclass(frozen=True)
 class WorkingSetConfig:
@@ -234,19 +252,27 @@ class WorkingSetConfig:
     """Planes whose line was registered more than this many metres of walking ago."""
     noise_m: float = 0.05
     drift_per_m: float = 0.02
-    """sigma = hypot(noise_m, drift_per_m * metres walked since the line's epoch)."""
+    """sigma = hypot(noise_m, drift_per_m * age), age: metres walked since the line's
+    epoch, ..."""
+    reobserved_age_m: float = 5.0
+    """... but at most this plus the metres walked since the plane was last re-observed
+    (the same age is compared with max_path_m); inf = re-observation does not count."""
 
 
 def working_set(planes: PlaneSet, device_xy: FloatArray, path_m: float,
                 cfg: WorkingSetConfig) -> Detections:
     """The detections for one match: live planes near the device, recent enough in path
-    length, each with noise sigma_i = hypot(noise, drift_per_m * (path - epoch_i))."""
+    length, each with noise sigma_i = hypot(noise, drift_per_m * age_i), age_i =
+    min(path - epoch_i, path - seen_i + reobserved_age_m) (seen_i: its last re-observation;
+    the detector extends a plane only through a view that lies within its association
+    tolerance of the plane's line, so VIO drift across it since then is bounded)."""
     keys, segs, epoch, _ = planes.arrays()
     if segs.shape[0] == 0:
         return Detections(np.zeros((0, 4)), 0.05)
     dev = np.broadcast_to(np.asarray(device_xy, dtype=np.float64).reshape(1, 2), (segs.shape[0], 2))
     dist = sg.point_segment_distance(dev, segs[:, 0:2], segs[:, 2:4])
-    age = np.maximum(float(path_m) - epoch, 0.0)
+    age = np.maximum(np.minimum(float(path_m) - epoch,
+                                float(path_m) - planes.seen_paths() + cfg.reobserved_age_m), 0.0)
     length = sg.lengths(segs)
     ok = (dist <= cfg.radius_m) & (age <= cfg.max_path_m) & (length >= cfg.min_length_m)
     idx = np.nonzero(ok)[0]

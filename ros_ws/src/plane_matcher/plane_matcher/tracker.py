@@ -46,6 +46,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .matcher import (
+    FRESH_WEIGHT,
     Candidate,
     Detections,
     LockEvidence,
@@ -71,6 +72,12 @@ class TrackerConfig:
 
     min_inliers: int = 4
     min_support: float = 2.0
+    """Support (sum of the inliers' reliability weights) a match needs to lock (LOST) ..."""
+    track_min_support: float = 0.5
+    """... and to be accepted while TRACKING: the planes of a long straight age with the
+    distance walked (their lines are registered once), so the support of a good lock decays
+    there although its inliers agree with the prior; the inlier count, the fresh-fraction
+    test and the prior's gate still apply."""
     min_fresh_fraction: float = 0.5
     """At least this fraction of the fresh planes (reliability >= 0.5) must be inliers."""
     ambiguity_ratio: float = 0.8
@@ -139,6 +146,7 @@ class Decision:
     match_cpu_s: float = 0.0  # its CPU time (this thread)
     prior_ruled_out: int = 0  # candidates an outside prior ruled out in this update
     lock_dropped: bool = False  # the outside sources ended the lock in this update
+    fresh_info: FloatArray | None = None  # (2, 2) the fresh planes' position information
 
     @property
     def accepted(self) -> bool:
@@ -329,19 +337,23 @@ class Tracker:
                   c: Candidate | None = None, anchor: FloatArray | None = None) -> Decision:
         if status == "accepted" and c is not None and anchor is not None:
             cov = c.cov if c.cov_fix is None else c.cov_fix
+            fresh_info = c.fresh_position_information(dets.weight >= FRESH_WEIGHT)
             return Decision(status, res.mode, self.state, c.transform(anchor), c.x.copy(),
                             cov.copy(), anchor.copy(), c.inliers, dets.m, res.n_hypotheses,
-                            dt)
+                            dt, fresh_info=fresh_info)
         best = res.best
         return Decision(status, res.mode, self.state, inliers=best.inliers if best else 0,
                         n_planes=dets.m, n_hypotheses=res.n_hypotheses, match_s=dt)
 
     def _usable(self, c: Candidate | None) -> bool:
-        """Enough inliers and support, and the fresh planes explained: a transform that
-        only old planes support (drift has moved them) while the planes seen now are
-        outliers no longer describes where the device is."""
+        """Enough inliers and support (`min_support` to lock, `track_min_support` while
+        TRACKING), and the fresh planes explained: a transform that only old planes support
+        (drift has moved them) while the planes seen now are outliers no longer describes
+        where the device is."""
+        min_support = (self.cfg.track_min_support if self.state == TRACKING
+                       else self.cfg.min_support)
         return (c is not None and c.inliers >= self.cfg.min_inliers
-                and c.support >= self.cfg.min_support
+                and c.support >= min_support
                 and (c.fresh < 2 or c.fresh_fraction >= self.cfg.min_fresh_fraction))
 
     def _update_lost(self, res: MatchResult, dets: Detections, anchor: FloatArray,

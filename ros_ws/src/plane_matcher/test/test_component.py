@@ -200,3 +200,73 @@ def test_the_yaml_documents_every_parameter_with_its_default() -> None:
     assert yaml_problems(path, "plane_matcher", PARAMS) == []
     for p in PARAMS:
         assert p.description and p.read_only
+
+
+def _straight_corridor() -> np.ndarray:
+    """A straight corridor 2.4 m wide along x, 60 m long: an end wall, a door niche on each
+    side near the start (cross walls to lock on), then walls in collinear pieces of 4-7 m
+    without gaps (one chain each side), so that past the niches nothing fixes the position
+    along it."""
+    rng = np.random.default_rng(7)
+    segs = [(0.0, 0.0, 0.0, 2.4), (0.0, 0.0, 3.0, 0.0), (0.0, 2.4, 6.0, 2.4)]
+    segs += [(3.0, 0.0, 3.0, -0.6), (3.0, -0.6, 4.2, -0.6), (4.2, -0.6, 4.2, 0.0)]
+    segs += [(6.0, 2.4, 6.0, 3.2), (6.0, 3.2, 7.5, 3.2), (7.5, 3.2, 7.5, 2.4)]
+    for y, x in ((0.0, 4.2), (2.4, 7.5)):
+        while x < 60.0:
+            step = float(rng.uniform(4.0, 7.0))
+            segs.append((x, y, min(x + step, 60.0), y))
+            x += step
+    return np.asarray(segs, dtype=np.float64)
+
+
+def _walk_feed(walls: np.ndarray, walk: syn.Walk) -> list:
+    out = [(0, "/map/planes", msgs.marker_array(
+        [msgs.line_marker(0, "map", "walls", 0, 0, walls.tolist())]))]
+    pi = 0
+    for k, t in enumerate(walk.t_s):
+        ns = T0 + int(round(t * 1e9))
+        o = walk.odom[k]
+        out.append((ns, "/vio/odom", _odom(ns, o[0], o[1], o[2])))
+        if pi < len(walk.planes) and walk.planes[pi][0] == k:
+            mks = [msgs.line_marker(ns, "odom", "planes", wid, 0, [seg])
+                   for wid, seg in walk.planes[pi][1]]
+            out.append((ns, "/vio/planes", msgs.marker_array(mks)))
+            pi += 1
+    return out
+
+
+@pytest.mark.parametrize("stale", [True, False], ids=["stale_cov", "match_cov_only"])
+def test_the_along_corridor_sigma_grows_with_the_distance_since_a_fresh_cross_wall(
+        stale: bool) -> None:
+    """Past the last cross walls only the parallel walls are fresh: they hold the position
+    across the corridor, while along it VIO drift (2 cm/m here, correlated) accumulates
+    linearly. The fixes' sigma along the corridor grows at the measured drift rate and
+    covers the along error (`StaleDirections`); the match's own covariance alone (old
+    planes' drift, the prior's random walk) levels off far below it."""
+    walls = _straight_corridor()
+    walk = syn.Walk(walls, np.array([[1.5, 1.2], [50.0, 1.2]]), np.random.default_rng(1),
+                    Sim2(1.0, 0.7, 4.0, -2.0), drift_per_m=0.02)
+    comp = PlaneMatcherComponent({"stale_drift_cov": stale})
+    truth = {T0 + int(round(t * 1e9)): walk.truth[k] for k, t in enumerate(walk.t_s)}
+    rows = []  # truth x, along error, across error, along sigma, across sigma
+    for ns, topic, msg in _walk_feed(walls, walk):
+        for out in comp.handle(topic, ns, msg):
+            if out.topic == FIX_TOPIC:
+                t = truth[msgs.stamp_to_ns(out.msg.header.stamp)]
+                c = np.asarray(out.msg.pose.covariance, dtype=float).reshape(6, 6)
+                p = out.msg.pose.pose.position
+                rows.append((t[0], p.x - t[0], p.y - t[1], math.sqrt(c[0, 0]),
+                             math.sqrt(c[1, 1])))
+    r = np.asarray(rows)
+    assert len(r) > 60 and r[:, 0].max() > 45.0  # tracked to the end of the walk
+    assert np.abs(r[:, 2]).max() < 0.05 and r[:, 4].max() < 0.05  # across: held fresh
+    rate = comp.drift.rate_per_m
+    assert 0.01 < rate < 0.04  # the drift rate the matcher measured
+    mid, end = r[np.argmin(np.abs(r[:, 0] - 32.0))], r[-1]
+    assert abs(end[1]) > 0.4  # the along error has grown with the distance walked
+    growth = (end[3] - mid[3]) / (end[0] - mid[0])
+    if stale:
+        assert growth == pytest.approx(rate, rel=0.3)  # linear, at the measured rate
+        assert np.all(np.abs(r[:, 1]) < 3.0 * r[:, 3])  # and it covers the along error
+    else:
+        assert growth < 0.5 * rate and abs(end[1]) > 2.0 * end[3]  # the old, overconfident

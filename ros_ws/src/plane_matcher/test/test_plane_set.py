@@ -1,5 +1,6 @@
 """The live plane set: MarkerArray semantics, malformed markers, line epochs, working set."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -101,3 +102,27 @@ def test_working_set_selects_near_recent_planes_with_age_noise() -> None:
     assert sig[("planes", 1)] == pytest.approx(math.hypot(0.05, 0.02 * 40.0))
     assert sig[("planes", 4)] == pytest.approx(math.hypot(0.05, 0.02 * 10.0))
     assert working_set(ps, np.array([1.0, 0.0]), 75.0, cfg).keys == (("planes", 4),)
+
+
+def test_a_reobserved_plane_stays_in_the_working_set_as_partly_fresh() -> None:
+    """A wall registered on the first lap and extended along its line on the second (the
+    detector re-associated it through the current pose): its line epoch stays, but it
+    counts as no older than `reobserved_age_m` plus the metres walked since, for its noise
+    and for `max_path_m`; a plane not seen again ages and leaves the working set."""
+    ps = PlaneSet()
+    ps.apply_message(arr(mk(1, (0, 1, 4, 1)), mk(2, (0, -1, 4, -1))), T, 0.0)
+    ps.apply_message(arr(mk(1, (0, 1.005, 6, 1.005))), 2 * T, 100.0)  # grown on lap 2
+    assert ps.arrays()[2][0] == 0.0  # the line did not move: the epoch stays
+    cfg = WorkingSetConfig(radius_m=10.0, max_path_m=50.0, noise_m=0.05, drift_per_m=0.02,
+                           reobserved_age_m=5.0)
+    d = working_set(ps, np.array([1.0, 0.0]), 103.0, cfg)
+    assert d.keys == (("planes", 1),)  # plane 2 (age 103 m) is left out
+    assert d.sigma_m[0] == pytest.approx(math.hypot(0.05, 0.02 * (5.0 + 3.0)))
+    assert d.drift_m[0] == pytest.approx(0.02 * 8.0)
+    # with re-observation not counted, the first-lap plane is thrown away
+    off = dataclasses.replace(cfg, reobserved_age_m=math.inf)
+    assert working_set(ps, np.array([1.0, 0.0]), 103.0, off).m == 0
+    # a fresh epoch is never made older by the cap
+    ps.apply_message(arr(mk(3, (0, 2, 4, 2))), 3 * T, 102.0)
+    d = working_set(ps, np.array([1.0, 0.0]), 103.0, cfg)
+    assert dict(zip(d.keys, d.sigma_m))[("planes", 3)] == pytest.approx(math.hypot(0.05, 0.02))

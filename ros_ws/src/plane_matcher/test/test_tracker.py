@@ -322,3 +322,62 @@ def test_watch_verdict_needs_consistent_distinct_contradictions() -> None:
     alt = w.verdict(np.zeros(4), np.zeros(2), 4.0, 2.0, MatchConfig(), (0.05, 0.005, 0.0))
     assert alt is not None and abs(abs(alt[2]) - (math.pi - 0.1)) < 0.05
     assert np.allclose(alt[:2], 0.0)
+
+
+def _aging_corridor(rng: np.random.Generator, length_m: float = 60.0):
+    """A straight corridor 2.4 m wide along x: both walls in pieces of 4-7 m (collinear,
+    no gaps: one chain each side, so nothing fixes the position along it). Returns the
+    walls (map) and the pieces as one detector would register them at the start."""
+    walls = []
+    for y in (0.0, 2.4):
+        x = 0.0
+        while x < length_m:
+            step = float(rng.uniform(4.0, 7.0))
+            walls.append((x, y, min(x + step, length_m), y))
+            x += step
+    walls_a = np.asarray(walls, dtype=np.float64)
+    return walls_a, syn.perturb(walls_a, rng, 0.01, 0.002)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_lock_along_aging_parallel_walls_keeps_tracking(seed: int) -> None:
+    """A straight walk along a corridor whose walls were all registered at the start (the
+    detector registers a wall's line once and only extends it): every plane ages with the
+    distance walked, so the support of the good lock falls below `min_support` (2) within
+    about 25 m although its inliers agree with the prior. The tracking threshold
+    (`track_min_support`) keeps the lock; with the acquisition threshold it is lost."""
+    rng = np.random.default_rng(seed)
+    walls, registered = _aging_corridor(rng)
+    model = WallModel(walls)
+    t_mo = Sim2(1.0, 0.4, 3.0, -2.0)  # map <- odom at the start
+    ps = PlaneSet()
+    segs_odom = syn.to_odom(registered, t_mo)
+    ps.apply([PlaneUpdate(0, ("p", i), tuple(map(float, s))) for i, s in enumerate(segs_odom)],
+             0, 0.0)
+
+    def walk(cfg: TrackerConfig) -> tuple[list[str], Tracker]:
+        tr = Tracker(MatchConfig(), cfg, np.random.default_rng(seed))
+        start = np.array([2.0, 1.2])
+        a0 = t_mo.inverse().apply(start[None])[0]
+        tr.state = TRACKING
+        tr.est = _Estimate(t_mo.to_anchored(a0), np.diag([0.01, 0.01, 1e-4, 1e-12]), a0, 0.0,
+                           0.0)
+        states = []
+        for k in range(1, 90):  # 0.5 m per update up to 44.5 m
+            path = 0.5 * k
+            # VIO drift along the corridor (0.5 %): the planes in odom stay where they were
+            truth = start + [path, 0.0]
+            odom_xy = t_mo.inverse().apply((truth - [0.005 * path, 0.0])[None])[0]
+            dets = working_set(ps, odom_xy, path, WorkingSetConfig())
+            tr.update(dets, model, odom_xy, path, 0.5 * path)
+            states.append(tr.state)
+        return states, tr
+
+    dets_end = working_set(ps, t_mo.inverse().apply(np.array([[40.0, 1.2]]))[0], 40.0,
+                           WorkingSetConfig())
+    assert dets_end.m >= 4 and dets_end.weight.sum() < 2.0  # the support has decayed
+    states, tr = walk(TrackerConfig())
+    assert all(s == TRACKING for s in states)
+    assert tr.est is not None and abs(tr.est.path_m - 44.5) < 1.0  # accepted to the end
+    states, _ = walk(TrackerConfig(track_min_support=2.0))  # the old rule: one threshold
+    assert LOST in states
