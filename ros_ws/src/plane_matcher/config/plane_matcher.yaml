@@ -70,12 +70,13 @@ plane_matcher:
     # The measured drift rate is a running average over about this distance walked (m).
     # Default: 30.0.
     drift_average_m: 30.0
-    # The published covariance also counts VIO drift as correlated (linear in distance, not
-    # sqrt): along a direction that no fresh plane (registered in the last few metres) has
-    # constrained for D metres walked, e.g. along a corridor whose only cross walls were
-    # seen long ago, the fix's position sigma is at least the measured drift rate x D
-    # (drift_rate.StaleDirections). false = the match's own covariance only. Default: true.
-    # [ADVANCED]
+    # VIO drift is correlated (linear in the distance walked, not sqrt): along a direction
+    # that no fresh plane (registered in the last few metres) has constrained for D metres
+    # walked, e.g. along a corridor whose only cross walls were seen long ago, the fix's
+    # published position sigma is at least sqrt(2) x the measured per-axis drift rate x D
+    # (all of the drift may lie along the track: a VIO scale error;
+    # drift_rate.StaleDirections). The tracker's own estimate, window and gates are not
+    # changed. false = the match's own covariance only. Default: true. [ADVANCED]
     stale_drift_cov: true
     # A plane update that turns its line by more than this re-registers it (deg); a plane that
     # only grows along its line keeps its registration. Default: 0.5. [ADVANCED]

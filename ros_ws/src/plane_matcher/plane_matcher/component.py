@@ -20,7 +20,6 @@ them only to choose among its own candidates while relocalizing."""
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
 from collections import deque
@@ -34,7 +33,7 @@ from indoorloc_core import msgs
 from indoorloc_core.component import Component, Output, ParamSpec
 from indoorloc_core.geometry import quat_from_yaw, wrap_angle, yaw_from_quat
 
-from .drift_rate import DriftRateEstimator, StaleDirections
+from .drift_rate import DriftRateEstimator
 from .errors import PlaneMatcherError
 from .matcher import MatchConfig
 from .model import ModelConfig, WallModel
@@ -247,7 +246,7 @@ PARAMS: tuple[ParamSpec, ...] = (
        "over about this distance walked (m)", 0.1, 10000.0),
     _p("stale_drift_cov", True, "published covariance: along a direction no fresh plane has "
        "constrained for D metres walked (along a corridor), the position sigma is at least "
-       "the measured drift rate x D (VIO drift is correlated: linear in D)"),
+       "sqrt(2) x the measured per-axis drift rate x D (VIO drift is correlated: linear)"),
     _p("line_change_deg", 0.5, "a plane update that turns its line by more than this (deg) "
        "re-registers it", 0.0, 45.0),
     _p("line_change_m", 0.02, "... or moves it sideways by more than this (m)", 0.0, 5.0),
@@ -427,6 +426,8 @@ def configs_from_params(p: Mapping[str, Any]) -> Configs:
         lock_drop_statements=p["lock_drop_statements"],
         lock_drop_path_m=p["lock_drop_path_m"],
         lock_drop_p=p["lock_drop_p"],
+        stale_drift_cov=p["stale_drift_cov"],
+        stale_drift_per_m=p["plane_drift_per_m"],
     )
     model = ModelConfig(
         min_segment_length_m=p["min_model_segment_m"],
@@ -499,8 +500,6 @@ class PlaneMatcherComponent(Component):
         # the VIO drift rate the published covariance counts (drift_rate.py)
         self.drift = DriftRateEstimator(c["plane_drift_per_m"], c["drift_pair_m"],
                                         c["drift_average_m"])
-        # the drift along directions only old planes constrain (drift_rate.py)
-        self.stale = StaleDirections()
         self.model: WallModel | None = None
         self._map_key = b""
         self.model_build_s = 0.0
@@ -702,14 +701,13 @@ class PlaneMatcherComponent(Component):
         if self.config["drift_pair_m"] > 0.0:
             dets.drift_scale = self.drift.scale
         outside = self.outside_prior(pose)  # to choose when lost, to watch the lock
+        rate = self.drift.rate_per_m if self.config["drift_pair_m"] > 0.0 else None
         dec = self.tracker.update(dets, model, anchor, self.path_m, pose.stamp_ns / 1e9,
-                                  outside)
+                                  outside, rate)
         if dec.accepted and dec.x is not None:
             self.drift.add(self.path_m, anchor, dec.x)
-            dec = self._stale_floor(dec)
         elif dec.state == LOST:
             self.drift.reset_pairs()
-            self.stale.reset()
         outs = self._outputs(pose, dec) if dec.accepted else []
         self.records.append(UpdateRecord(
             pose.stamp_ns, dec.status, dec.mode, dec.state, dec.n_planes, dec.inliers,
@@ -719,19 +717,6 @@ class PlaneMatcherComponent(Component):
         for o in outs:
             self.counters.bump(self.counters.emitted, o.topic)
         return outs
-
-    def _stale_floor(self, dec: Decision) -> Decision:
-        """An accepted decision whose position covariance is at least the drift accumulated
-        along the directions no fresh plane has constrained since (`StaleDirections`, at
-        the measured drift rate)."""
-        if not self.config["stale_drift_cov"] or dec.cov is None or dec.fresh_info is None:
-            return dec
-        rate = (self.drift.rate_per_m if self.config["drift_pair_m"] > 0.0
-                else self.config["plane_drift_per_m"])
-        c = self.stale.update(self.path_m, rate, dec.fresh_info)
-        cov = dec.cov.copy()
-        cov[:2, :2] = StaleDirections.floor(cov[:2, :2], c)
-        return dataclasses.replace(dec, cov=cov)
 
     def _outputs(self, pose: Pose2D, dec: Decision) -> list[Output]:
         """The correction and (when tight enough) the fix of an accepted decision."""

@@ -112,13 +112,17 @@ class StaleDirections:
     distance walked and shrinks where the fresh planes' information F (their rows in the
     match, `Candidate.fresh_position_information`) constrains it:
 
-        L' = L + rate x dd x I,  C = L' L'                     (sigma grows linearly)
+        L' = L + r x dd x I,  C = L' L'                        (sigma grows linearly)
         C+ = C - C H (I + H C H)^-1 H C,  F = H H               (= (C^-1 + F)^-1)
         L  = sqrt(C+)
 
     The published position covariance P is raised to at least C+ along C+'s eigenvectors
     (`floor`): where the match already claims more (the old planes' drift term), nothing is
-    added, so the two are not counted twice. `reset` when the lock is lost."""
+    added, so the two are not counted twice. `reset` when the lock is lost.
+
+    r = sqrt(2) x the per-axis rate (`DriftRateEstimator.rate_per_m`): the drift along one
+    direction can be all of the 2-D drift |delta| / ds (a VIO scale error drifts along the
+    track only, which is the direction a corridor leaves unconstrained)."""
 
     def __init__(self) -> None:
         self._root = np.zeros((2, 2))
@@ -129,10 +133,12 @@ class StaleDirections:
         self._path = None
 
     def update(self, path_m: float, rate_per_m: float, fresh_info: FloatArray) -> FloatArray:
-        """One accepted fix at `path_m` metres walked; returns C+ (2, 2), m^2."""
+        """One accepted fix at `path_m` metres walked (`rate_per_m`: the per-axis drift
+        rate); returns C+ (2, 2), m^2."""
         dd = 0.0 if self._path is None else max(0.0, float(path_m) - self._path)
         self._path = float(path_m)
-        root = self._root + max(float(rate_per_m), 0.0) * dd * np.eye(2)
+        r = math.sqrt(2.0) * max(float(rate_per_m), 0.0)
+        root = self._root + r * dd * np.eye(2)
         c = root @ root
         f = np.asarray(fresh_info, dtype=np.float64)
         if not np.isfinite(f).all():

@@ -45,6 +45,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .drift_rate import StaleDirections
 from .matcher import (
     FRESH_WEIGHT,
     Candidate,
@@ -116,6 +117,12 @@ class TrackerConfig:
     lock_drop_p: float = 0.001
     """... each outside the chi-square gate of this probability (and mutually consistent at
     it, on a transform distinct from the lock) drop the lock back to LOST."""
+    stale_drift_cov: bool = True
+    """Along directions no fresh plane has constrained for D metres walked, the published
+    position covariance is at least (sqrt(2) rate x D)^2 (`drift_rate.StaleDirections`;
+    rate: the per-axis drift rate measured from the accepted transforms, or ...)"""
+    stale_drift_per_m: float = 0.02
+    """... this one (the configured plane drift rate) when none is given."""
 
 
 @dataclass
@@ -137,7 +144,8 @@ class Decision:
     state: str  # the tracker state after the update
     transform: Sim2 | None = None  # the accepted map <- odom transform
     x: FloatArray | None = None  # accepted anchored parameters at `anchor`
-    cov: FloatArray | None = None  # their covariance (4, 4), as published (Candidate.cov_fix)
+    cov: FloatArray | None = None  # their covariance (4, 4), as published (Candidate.cov_fix,
+    # floored along the directions only old planes constrain, `StaleDirections`)
     anchor: FloatArray | None = None
     inliers: int = 0
     n_planes: int = 0
@@ -146,7 +154,6 @@ class Decision:
     match_cpu_s: float = 0.0  # its CPU time (this thread)
     prior_ruled_out: int = 0  # candidates an outside prior ruled out in this update
     lock_dropped: bool = False  # the outside sources ended the lock in this update
-    fresh_info: FloatArray | None = None  # (2, 2) the fresh planes' position information
 
     @property
     def accepted(self) -> bool:
@@ -204,6 +211,9 @@ class Tracker:
                                cfg.lock_drop_p)
         self.veto: tuple[_Estimate, set[str]] | None = None
         self.drops = 0  # locks the outside sources ended
+        # TRACKING: the drift along directions only old planes constrain (drift_rate.py)
+        self.stale = StaleDirections()
+        self.drift_rate_per_m = cfg.stale_drift_per_m
 
     def reset(self) -> None:
         """Forget everything (e.g. the map changed)."""
@@ -216,6 +226,7 @@ class Tracker:
         self.evidence.reset()
         self.watch.reset()
         self.veto = None
+        self.stale.reset()
 
     def prior(self, anchor: FloatArray, path_m: float, t_s: float) -> Prior | None:
         """The propagated state at `anchor`, or None when LOST."""
@@ -224,10 +235,14 @@ class Tracker:
         return propagate(self.est, anchor, path_m, t_s, self.cfg)
 
     def update(self, dets: Detections, model: WallModel, anchor: FloatArray, path_m: float,
-               t_s: float, outside: OutsidePrior | None = None) -> Decision:
+               t_s: float, outside: OutsidePrior | None = None,
+               drift_rate_per_m: float | None = None) -> Decision:
         """One matching update with detections `dets` (odom) at device position `anchor`;
         `outside`: what sources independent of the plane fixes say about the transform now
-        (used only to choose among the candidates when lost)."""
+        (used only to choose among the candidates when lost); `drift_rate_per_m`: VIO's
+        drift rate as measured (`DriftRateEstimator`), else `stale_drift_per_m`."""
+        if drift_rate_per_m is not None and math.isfinite(drift_rate_per_m):
+            self.drift_rate_per_m = float(drift_rate_per_m)
         anchor = np.asarray(anchor, dtype=np.float64).reshape(2)
         prior = self.prior(anchor, path_m, t_s)
         if prior is not None and _sigma_xy(prior.cov) > self.cfg.max_prior_sigma_m:
@@ -317,10 +332,18 @@ class Tracker:
 
     def _accept(self, c: Candidate, res: MatchResult, dets: Detections, anchor: FloatArray,
                 path_m: float, t_s: float, dt: float) -> Decision:
+        pub = (c.cov if c.cov_fix is None else c.cov_fix).copy()
+        if self.cfg.stale_drift_cov:
+            # the drift along directions the fresh planes have not constrained for a while
+            # (a corridor's length): a floor on the published covariance only (the
+            # estimate, the prior's window and gate keep the match's own)
+            stale = self.stale.update(path_m, self.drift_rate_per_m,
+                                      c.fresh_position_information(dets.weight >= FRESH_WEIGHT))
+            pub[:2, :2] = StaleDirections.floor(pub[:2, :2], stale)
         self.est = _Estimate(c.x.copy(), c.cov.copy(), anchor.copy(), path_m, t_s)
         self.fails = 0
         self.challenger = None
-        return self._decision("accepted", res, dets, dt, c, anchor)
+        return self._decision("accepted", res, dets, dt, c, anchor, pub)
 
     # ----------------------------------------------------------------- states
     def _lose(self) -> None:
@@ -332,15 +355,14 @@ class Tracker:
         self.est = self.challenger = None
         self.fails = 0
         self.full_support = 0.0
+        self.stale.reset()
 
     def _decision(self, status: str, res: MatchResult, dets: Detections, dt: float,
-                  c: Candidate | None = None, anchor: FloatArray | None = None) -> Decision:
-        if status == "accepted" and c is not None and anchor is not None:
-            cov = c.cov if c.cov_fix is None else c.cov_fix
-            fresh_info = c.fresh_position_information(dets.weight >= FRESH_WEIGHT)
+                  c: Candidate | None = None, anchor: FloatArray | None = None,
+                  cov: FloatArray | None = None) -> Decision:
+        if status == "accepted" and c is not None and anchor is not None and cov is not None:
             return Decision(status, res.mode, self.state, c.transform(anchor), c.x.copy(),
-                            cov.copy(), anchor.copy(), c.inliers, dets.m, res.n_hypotheses,
-                            dt, fresh_info=fresh_info)
+                            cov, anchor.copy(), c.inliers, dets.m, res.n_hypotheses, dt)
         best = res.best
         return Decision(status, res.mode, self.state, inliers=best.inliers if best else 0,
                         n_planes=dets.m, n_hypotheses=res.n_hypotheses, match_s=dt)

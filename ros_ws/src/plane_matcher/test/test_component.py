@@ -265,8 +265,8 @@ def test_the_along_corridor_sigma_grows_with_the_distance_since_a_fresh_cross_wa
     mid, end = r[np.argmin(np.abs(r[:, 0] - 32.0))], r[-1]
     assert abs(end[1]) > 0.4  # the along error has grown with the distance walked
     growth = (end[3] - mid[3]) / (end[0] - mid[0])
-    if stale:
-        assert growth == pytest.approx(rate, rel=0.3)  # linear, at the measured rate
+    if stale:  # linear, at the measured (2-D) rate
+        assert growth == pytest.approx(math.sqrt(2.0) * rate, rel=0.3)
         assert np.all(np.abs(r[:, 1]) < 3.0 * r[:, 3])  # and it covers the along error
     else:
-        assert growth < 0.5 * rate and abs(end[1]) > 2.0 * end[3]  # the old, overconfident
+        assert growth < 0.5 * rate and abs(end[1]) > 2.0 * end[3]  # the old: overconfident

@@ -5,8 +5,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
-from plane_matcher.drift_rate import DriftRateEstimator
+from plane_matcher.drift_rate import DriftRateEstimator, StaleDirections
 
 
 def _walk(rate: float, rng: np.random.Generator, n: int = 400, step_m: float = 0.6,
@@ -71,3 +72,30 @@ def test_a_relock_is_not_drift_and_a_loss_restarts_the_pairs() -> None:
     # non-finite input is ignored
     est.add(float("nan"), np.array([0.0, 0.0]), np.array([0.0, 0.0, 0.0]))
     assert est.samples == 0 and math.isfinite(est.rate_per_m)
+
+
+def test_stale_directions_grow_linearly_and_fresh_planes_reset_them() -> None:
+    """Along a direction no fresh plane constrains the floor grows as sqrt(2) rate x D
+    (linear, not sqrt); fresh information across (along y) keeps that direction at its
+    own (C^-1 + F)^-1; fresh information along x resets it; `floor` only adds what the
+    match's covariance lacks."""
+    sd = StaleDirections()
+    f_across = np.diag([0.0, 1.0 / 0.05**2])  # fresh walls parallel to x: constrain y
+    assert np.allclose(sd.update(0.0, 0.01, f_across), 0.0)
+    r = math.sqrt(2.0) * 0.01
+    for d in (10.0, 20.0, 40.0):
+        c = sd.update(d, 0.01, f_across)
+        assert math.sqrt(c[0, 0]) == pytest.approx(r * d, rel=1e-9)  # linear in D
+        assert c[1, 1] < 0.05**2 and abs(c[0, 1]) < 1e-12
+    # one fresh cross wall (constrains x) pulls the along sigma down to about its own
+    c = sd.update(40.0, 0.01, np.diag([1.0 / 0.05**2, 1.0 / 0.05**2]))
+    want = 1.0 / (1.0 / (r * 40.0) ** 2 + 1.0 / 0.05**2)
+    assert c[0, 0] == pytest.approx(want, rel=1e-9)
+    c = sd.update(50.0, 0.01, f_across)  # and it grows again from there
+    assert math.sqrt(c[0, 0]) == pytest.approx(math.sqrt(want) + r * 10.0, rel=1e-6)
+    p = np.diag([0.04, 0.01])
+    out = StaleDirections.floor(p, np.diag([0.09, 0.0001]))
+    assert np.allclose(out, np.diag([0.09, 0.01]))  # raised along x only
+    assert np.allclose(StaleDirections.floor(p, np.diag([0.01, 0.0])), p)  # never lowered
+    sd.reset()
+    assert np.allclose(sd.update(100.0, 0.01, np.zeros((2, 2))), 0.0)
