@@ -236,11 +236,17 @@ PARAMS: tuple[ParamSpec, ...] = (
        "(m)", 0.001, 1.0),
     _p("plane_drift_per_m", 0.02, "noise added per metre walked since a plane's line was "
        "registered (VIO drift, m/m)", 0.0, 1.0),
+    _p("reobserved_age_m", 5.0, "a plane the detector re-observed (extended: its view agreed "
+       "with the line) counts as no older than this plus the metres walked since, for its "
+       "noise and for max_plane_path_m (m); a large value turns this off", 0.0, 1e9),
     _p("drift_pair_m", 10.0, "published covariance: the VIO drift rate is measured from the "
        "change of accepted transforms this far apart in metres walked (up to twice it); 0 = "
        "keep plane_drift_per_m (m)", 0.0, 1000.0),
     _p("drift_average_m", 30.0, "published covariance: the measured drift rate is averaged "
        "over about this distance walked (m)", 0.1, 10000.0),
+    _p("stale_drift_cov", True, "published covariance: along a direction no fresh plane has "
+       "constrained for D metres walked (along a corridor), the position sigma is at least "
+       "sqrt(2) x the measured per-axis drift rate x D (VIO drift is correlated: linear)"),
     _p("line_change_deg", 0.5, "a plane update that turns its line by more than this (deg) "
        "re-registers it", 0.0, 45.0),
     _p("line_change_m", 0.02, "... or moves it sideways by more than this (m)", 0.0, 5.0),
@@ -265,6 +271,9 @@ PARAMS: tuple[ParamSpec, ...] = (
     _p("min_inliers", 4, "a match needs at least this many inlier planes", 2, 1000),
     _p("min_support", 2.0, "... and this inlier support: inliers weighted by reliability "
        "min(1, plane_noise_m / sigma), so a fresh plane counts 1", 0.0, 1000.0),
+    _p("track_min_support", 0.5, "... but while tracking, this support (the planes of a long "
+       "straight age with the distance walked: a good lock's support decays there)",
+       0.0, 1000.0),
     # refinement
     _p("min_fresh_fraction", 0.5, "... and at least this fraction of the fresh planes (weight "
        ">= 0.5: registered in the last few metres) must be inliers", 0.0, 1.0),
@@ -396,6 +405,7 @@ def configs_from_params(p: Mapping[str, Any]) -> Configs:
     tracker = TrackerConfig(
         min_inliers=p["min_inliers"],
         min_support=p["min_support"],
+        track_min_support=p["track_min_support"],
         min_fresh_fraction=p["min_fresh_fraction"],
         ambiguity_ratio=p["ambiguity_ratio"],
         confirm_updates=p["confirm_updates"],
@@ -416,6 +426,8 @@ def configs_from_params(p: Mapping[str, Any]) -> Configs:
         lock_drop_statements=p["lock_drop_statements"],
         lock_drop_path_m=p["lock_drop_path_m"],
         lock_drop_p=p["lock_drop_p"],
+        stale_drift_cov=p["stale_drift_cov"],
+        stale_drift_per_m=p["plane_drift_per_m"],
     )
     model = ModelConfig(
         min_segment_length_m=p["min_model_segment_m"],
@@ -431,6 +443,7 @@ def configs_from_params(p: Mapping[str, Any]) -> Configs:
         max_path_m=p["max_plane_path_m"],
         noise_m=p["plane_noise_m"],
         drift_per_m=p["plane_drift_per_m"],
+        reobserved_age_m=p["reobserved_age_m"],
     )
     return Configs(model, match, tracker, working)
 
@@ -688,8 +701,9 @@ class PlaneMatcherComponent(Component):
         if self.config["drift_pair_m"] > 0.0:
             dets.drift_scale = self.drift.scale
         outside = self.outside_prior(pose)  # to choose when lost, to watch the lock
+        rate = self.drift.rate_per_m if self.config["drift_pair_m"] > 0.0 else None
         dec = self.tracker.update(dets, model, anchor, self.path_m, pose.stamp_ns / 1e9,
-                                  outside)
+                                  outside, rate)
         if dec.accepted and dec.x is not None:
             self.drift.add(self.path_m, anchor, dec.x)
         elif dec.state == LOST:
