@@ -228,8 +228,10 @@ pdr_fusion:
     plane_bias_time_s: 30.0
     # Steady-state sigma of the plane matcher's slowly varying yaw error (the same planes
     # give the same orientation error for tens of seconds; a state of the filter with
-    # plane_bias_time_s; deg, 0: none). Default: 1.5. Range: 0.0 .. 45.0.
-    plane_yaw_bias_sigma_deg: 1.5
+    # plane_bias_time_s; deg, 0: none, the default: 1.5 helped the simulator's seeds 0-9 a
+    # little and hurt corridor_short, see docs/pdr_fusion.md). Default: 0.0. Range: 0.0 ..
+    # 45.0. [ADVANCED]
+    plane_yaw_bias_sigma_deg: 0.0
     # Steady-state sigma of the marker locator's slowly varying position error, a state of
     # the filter like the plane matcher's (its fixes share one heading tracker's and one
     # tag's error for tens of seconds) (m; 0: none). Default: 0.1. Range: 0.0 .. 100.0.

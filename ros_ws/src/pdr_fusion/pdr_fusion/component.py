@@ -187,9 +187,11 @@ PARAMS: tuple[ParamSpec, ...] = (
        "metres) (m; 0: none)", 0.0, 100.0),
     _p("plane_bias_time_s", 30.0, "correlation time of that error (s; first-order "
        "Gauss-Markov)", 0.1, 1e6),
-    _p("plane_yaw_bias_sigma_deg", 1.5, "steady-state sigma of the plane matcher's slowly "
+    _p("plane_yaw_bias_sigma_deg", 0.0, "steady-state sigma of the plane matcher's slowly "
        "varying yaw error (the same planes give the same orientation error for tens of "
-       "seconds; a state of the filter with plane_bias_time_s; deg, 0: none)", 0.0, 45.0),
+       "seconds; a state of the filter with plane_bias_time_s; deg, 0: none, the default: "
+       "1.5 helped the simulator's seeds 0-9 a little and hurt corridor_short, see "
+       "docs/pdr_fusion.md)", 0.0, 45.0),
     _p("marker_bias_sigma_m", 0.1, "steady-state sigma of the marker locator's slowly "
        "varying position error, a state of the filter like the plane matcher's (its fixes "
        "share one heading tracker's and one tag's error for tens of seconds) (m; 0: none)",

@@ -146,7 +146,7 @@ class FusionConfig:
     fix_max_cov_scale: float = 100.0
     plane_bias_sigma_m: float = 0.2
     plane_bias_time_s: float = 30.0
-    plane_yaw_bias_sigma_rad: float = math.radians(1.5)
+    plane_yaw_bias_sigma_rad: float = 0.0
     marker_bias_sigma_m: float = 0.1
     marker_yaw_bias_sigma_rad: float = math.radians(10.0)
     marker_bias_time_s: float = 30.0

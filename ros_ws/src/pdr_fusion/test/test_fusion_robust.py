@@ -456,7 +456,8 @@ def test_a_persistent_plane_yaw_error_is_covered_by_the_heading_sigma(seed: int)
     1.5), the heading's sigma covers a 2 deg plane yaw error the fixes do not own up to
     (|error| within 3 sigma); without the state the filter averages the fixes as independent
     and claims far less (the error beyond 3 sigma)."""
-    e, s = _plane_yaw_biased_run(FusionConfig(), seed)
+    e, s = _plane_yaw_biased_run(FusionConfig(plane_yaw_bias_sigma_rad=math.radians(1.5)),
+                                 seed)
     assert np.all(np.abs(e) <= 3.0 * s), float(np.max(np.abs(e) / s))
-    e0, s0 = _plane_yaw_biased_run(FusionConfig(plane_yaw_bias_sigma_rad=0.0), seed)
+    e0, s0 = _plane_yaw_biased_run(FusionConfig(), seed)  # the default: no such state
     assert float(np.median(np.abs(e0) / s0)) > 3.0
