@@ -257,7 +257,9 @@ plane_matcher:
     # ------------------------------------------------------------------ lock confirmation
     # When lost, a lock also needs this many planes that came into view after its
     # hypothesis was first seen to lie on its walls (predicted planes, not the ones it was
-    # found on; 0 = off). Default: 3.
+    # found on; 0 = off), two of them (when 2 or more are asked for) crossing at
+    # min_pair_angle_deg or more: parallel new planes (one corridor's walls) do not confirm
+    # the position along the corridor. Default: 3.
     confirm_new_planes: 3
 
     # ------------------------------------------------------------------ lock watch

@@ -349,7 +349,8 @@ PARAMS: tuple[ParamSpec, ...] = (
        0.0, 10.0),
     # lock confirmation
     _p("confirm_new_planes", 3, "when lost: a lock also needs this many planes that came into "
-       "view after its hypothesis was first seen to be its inliers (0 = off)", 0, 1000),
+       "view after its hypothesis was first seen to be its inliers, two of them (if 2 or "
+       "more) crossing at min_pair_angle_deg or more (0 = off)", 0, 1000),
     # lock watch (outside priors while tracking: only to end a contradicted lock)
     _p("lock_drop_statements", 3, "when tracking: this many distinct outside statements "
        "(/marker_locator/fix positions, headings) that contradict the lock ... (0 = off)",

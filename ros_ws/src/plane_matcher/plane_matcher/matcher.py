@@ -412,20 +412,32 @@ class LockEvidence:
     the new device position by VIO, c' = c + s R(yaw) (a' - a); the planes present when a
     hypothesis was first seen are its base, and its `new planes` are the distinct planes
     outside the base that it has explained as inliers since. A hypothesis not seen in an
-    update is forgotten."""
+    update is forgotten.
+
+    New planes that are all parallel (the walls of one corridor) say nothing along their
+    common direction, so a look-alike shifted along a corridor predicts them as well as the
+    true place: `crosses` tells whether a candidate's new planes include two whose lines
+    differ by at least a given angle (three independent lines fix x, y and yaw)."""
 
     def __init__(self) -> None:
         # followed hypotheses: (x, anchor, base plane ids, new plane ids explained)
         self.followed: list[tuple[FloatArray, FloatArray, set[object], set[object]]] = []
+        # each plane's line angle in odom (rad, the last seen), and the new plane ids of
+        # each candidate of the last `observe`
+        self.angle: dict[object, float] = {}
+        self.last_new: list[set[object]] = []
 
     def reset(self) -> None:
         self.followed = []
+        self.angle = {}
+        self.last_new = []
 
     def observe(self, cands: list[Candidate] | tuple[Candidate, ...], dets: Detections,
                 anchor: FloatArray, cfg: MatchConfig) -> list[int]:
         """Follow the candidates of one update (anchored at `anchor`) over `dets`; returns
         the number of new planes each has explained (0 for a hypothesis seen first now)."""
         ids = _plane_ids(dets)
+        self.angle.update(zip(ids, (float(a) for a in dets.angle)))
         anchor = np.asarray(anchor, dtype=np.float64).reshape(2)
         carried = [(_carry(x, a, anchor), base, new) for x, a, base, new in self.followed]
         out: list[int] = []
@@ -444,7 +456,17 @@ class LockEvidence:
             nxt.append((c.x.copy(), anchor.copy(), base, new))
             out.append(len(new))
         self.followed = nxt
+        self.last_new = [n for _, _, _, n in nxt]
         return out
+
+    def crosses(self, k: int, min_angle_rad: float) -> bool:
+        """Whether the new planes of candidate k of the last `observe` include two whose
+        lines differ by at least min_angle_rad (directions modulo pi)."""
+        a = np.array([self.angle[p] for p in self.last_new[k] if p in self.angle])
+        if a.size < 2:
+            return False
+        d = np.abs(sg.line_angle_diff(a[:, None], a[None, :]))
+        return bool(np.any(d >= min_angle_rad))
 
 
 def _carry(x: FloatArray, a0: FloatArray, a1: FloatArray) -> FloatArray:

@@ -108,7 +108,8 @@ class TrackerConfig:
     confirm_new_planes: int = 3
     """When lost, a lock also needs this many planes that came into view after its
     hypothesis was first seen to be its inliers (`LockEvidence`: predicted, not only
-    fitted; 0 = off)."""
+    fitted; 0 = off), two of them (when 2 or more are asked for) crossing at least at
+    `min_pair_angle` (parallel new planes do not confirm the position along them)."""
     lock_drop_statements: int = 3
     """When tracking: this many distinct outside statements that contradict the lock, ...
     (`priors.LockWatch`; 0 = off)"""
@@ -431,7 +432,9 @@ class Tracker:
         hist_best = tracks[0][1]
         if rival(best, cands, cfg.ambiguity_ratio, self.mcfg) is not None:
             status = "ambiguous"
-        elif len(hist_best) < n or new_planes < cfg.confirm_new_planes:
+        elif len(hist_best) < n or new_planes < cfg.confirm_new_planes or (
+                cfg.confirm_new_planes >= 2
+                and not self.evidence.crosses(0, self.mcfg.min_pair_angle_rad)):
             status = "confirming"
         else:
             total = sum(hist_best)

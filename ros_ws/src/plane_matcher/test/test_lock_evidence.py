@@ -139,3 +139,56 @@ def test_evidence_counts_planes_registered_after_the_hypothesis_was_first_seen()
     # a hypothesis not carried along (it did not follow the VIO motion) starts again
     assert ev.observe([_cand([6.0, 5.0, 0.0, 0.0], [0, 1, 2])], d1, np.array([4.0, 0.0]),
                       cfg) == [0]
+
+
+def _straight_corridor() -> tuple[np.ndarray, float]:
+    """A 30 m corridor 3 m wide: an end wall at x = 0, its two long walls broken by doors
+    at irregular places (parallel planes that come into view one by one) and one cross
+    wall at x = CROSS_X on its north side. Returns (walls, CROSS_X)."""
+    cross_x = 20.0
+    segs = [(0.0, 0.0, 0.0, 3.0)]
+    xs = [0.0, 3.5, 9.0, 12.0, 17.5, 21.0, 26.5, 30.0]
+    segs += [(a, 0.0, b - 0.9, 0.0) for a, b in zip(xs[:-1], xs[1:])]
+    xn = [0.0, 5.0, 8.5, 14.0, 18.0, 23.5, 30.0]
+    segs += [(a, 3.0, b - 1.0, 3.0) for a, b in zip(xn[:-1], xn[1:])]
+    segs.append((cross_x, 3.0, cross_x, 5.5))
+    return np.array(segs), cross_x
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_parallel_new_planes_do_not_confirm_a_lock(seed: int) -> None:
+    """New planes that are all parallel to the walk say nothing along it (a look-alike
+    shifted along the corridor predicts them as well): the lock waits for a new plane
+    that crosses them, here the cross wall, in view within 5 m of it. (Without the
+    crossing test the tracker locks after three new door-broken wall pieces, at x = 8.)"""
+    walls, cross_x = _straight_corridor()
+    route = np.array([[1.5, 1.5], [28.0, 1.5]])
+    tr = Tracker(MatchConfig(), TrackerConfig(), np.random.default_rng(seed))
+    res = _run(tr, walls, walls, {}, route, 0, np.random.default_rng(seed))
+    first = next(k for k, (d, _) in enumerate(res) if d.accepted)
+    assert route[0, 0] + 0.5 * first >= cross_x - 5.0
+    errs = [e for _, e in res if e is not None]
+    assert max(errs) < 0.15
+
+
+def test_crosses_needs_two_new_lines_at_the_pair_angle() -> None:
+    cfg = MatchConfig()
+    ev = LockEvidence()
+    deg = math.radians
+    # planes a (base), b, c, d: angles 0, 10, 175 (= -5 mod 180) and 60 deg
+    def seg(angle_deg: float, x: float) -> list[float]:
+        return [x, 0.0, x + math.cos(deg(angle_deg)), math.sin(deg(angle_deg))]
+    segs = np.array([seg(0.0, 0.0), seg(10.0, 1.0), seg(175.0, 2.0), seg(60.0, 3.0)])
+    ev.observe([_cand([5.0, 5.0, 0.0, 0.0], [0, -1, -1, -1])], Detections(segs[:1], 0.05, ("a",)),
+               np.zeros(2), cfg)
+    # b and c are new: 10 and -5 deg differ by 15 deg (< 45): parallel for the test
+    ev.observe([_cand([5.0, 5.0, 0.0, 0.0], [0, 1, 2, -1])],
+               Detections(segs, 0.05, ("a", "b", "c", "d")), np.zeros(2), cfg)
+    assert ev.last_new[0] == {"b", "c"}
+    assert not ev.crosses(0, deg(45.0))
+    assert ev.crosses(0, deg(14.0))  # their 15 deg, across the wrap at 180
+    # d (60 deg) is new as well: 50 deg from b
+    ev.observe([_cand([5.0, 5.0, 0.0, 0.0], [0, 1, 2, 3])],
+               Detections(segs, 0.05, ("a", "b", "c", "d")), np.zeros(2), cfg)
+    assert ev.crosses(0, deg(45.0))
+    assert not ev.crosses(0, deg(66.0))  # 65 deg (d to c) is the widest pair
