@@ -437,7 +437,7 @@ class LockEvidence:
         """Follow the candidates of one update (anchored at `anchor`) over `dets`; returns
         the number of new planes each has explained (0 for a hypothesis seen first now)."""
         ids = _plane_ids(dets)
-        self.angle.update(zip(ids, (float(a) for a in dets.angle)))
+        self.angle.update(zip(ids, dets.angle.tolist()))
         anchor = np.asarray(anchor, dtype=np.float64).reshape(2)
         carried = [(_carry(x, a, anchor), base, new) for x, a, base, new in self.followed]
         out: list[int] = []
@@ -457,12 +457,17 @@ class LockEvidence:
             out.append(len(new))
         self.followed = nxt
         self.last_new = [n for _, _, _, n in nxt]
+        # only new planes' angles are ever asked for (each was refreshed when it was added)
+        keep: set[object] = set().union(*self.last_new)
+        self.angle = {p: v for p, v in self.angle.items() if p in keep}
         return out
 
     def crosses(self, k: int, min_angle_rad: float) -> bool:
         """Whether the new planes of candidate k of the last `observe` include two whose
         lines differ by at least min_angle_rad (directions modulo pi)."""
-        a = np.array([self.angle[p] for p in self.last_new[k] if p in self.angle])
+        if k >= len(self.last_new):
+            return False
+        a = np.array([self.angle[p] for p in self.last_new[k]])
         if a.size < 2:
             return False
         d = np.abs(sg.line_angle_diff(a[:, None], a[None, :]))

@@ -165,8 +165,9 @@ def test_parallel_new_planes_do_not_confirm_a_lock(seed: int) -> None:
     route = np.array([[1.5, 1.5], [28.0, 1.5]])
     tr = Tracker(MatchConfig(), TrackerConfig(), np.random.default_rng(seed))
     res = _run(tr, walls, walls, {}, route, 0, np.random.default_rng(seed))
-    first = next(k for k, (d, _) in enumerate(res) if d.accepted)
-    assert route[0, 0] + 0.5 * first >= cross_x - 5.0
+    first = next((k for k, (d, _) in enumerate(res) if d.accepted), None)
+    assert first is not None, "the true place was never locked"
+    assert cross_x - 5.0 <= route[0, 0] + 0.5 * first <= route[1, 0]
     errs = [e for _, e in res if e is not None]
     assert max(errs) < 0.15
 
@@ -174,6 +175,7 @@ def test_parallel_new_planes_do_not_confirm_a_lock(seed: int) -> None:
 def test_crosses_needs_two_new_lines_at_the_pair_angle() -> None:
     cfg = MatchConfig()
     ev = LockEvidence()
+    assert not ev.crosses(0, 0.0)  # nothing observed yet
     deg = math.radians
     # planes a (base), b, c, d: angles 0, 10, 175 (= -5 mod 180) and 60 deg
     def seg(angle_deg: float, x: float) -> list[float]:
