@@ -257,6 +257,14 @@ pdr_fusion:
     # Correlation time of that error (s; first-order Gauss-Markov). Default: 25.0. Range:
     # 0.1 .. 1000000.0. [ADVANCED]
     vio_drift_time_s: 25.0
+    # Steady-state sigma of VIO's yaw-rate bias, a state of the filter: learnt from yaw
+    # fixes, it keeps turning the map <- odom rotation between them (deg/s; 0: none, the
+    # default: not yet benchmarked, see docs/pdr_fusion.md). Default: 0.0. Range: 0.0 ..
+    # 10.0. [ADVANCED]
+    vio_yaw_rate_bias_sigma_deg_s: 0.0
+    # Correlation time of VIO's yaw-rate bias (s; first-order Gauss-Markov). Default:
+    # 300.0. Range: 0.1 .. 1000000.0. [ADVANCED]
+    vio_yaw_rate_bias_time_s: 300.0
     # This many consecutive, mutually consistent rejected fixes of one source, confirmed by
     # another source or by init_baseline_m of VIO-carried motion, restart the position from
     # them; as many, consistent with one another over init_baseline_m of VIO motion,

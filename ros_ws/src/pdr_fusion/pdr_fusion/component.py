@@ -213,6 +213,12 @@ PARAMS: tuple[ParamSpec, ...] = (
        "0: none)", 0.0, 1.0),
     _p("vio_drift_time_s", 25.0, "correlation time of that error (s; first-order "
        "Gauss-Markov)", 0.1, 1e6),
+    _p("vio_yaw_rate_bias_sigma_deg_s", 0.0, "steady-state sigma of VIO's yaw-rate bias, a "
+       "state of the filter: learnt from yaw fixes, it keeps turning the map <- odom "
+       "rotation between them (deg/s; 0: none, the default: not yet benchmarked, see "
+       "docs/pdr_fusion.md)", 0.0, 10.0),
+    _p("vio_yaw_rate_bias_time_s", 300.0, "correlation time of VIO's yaw-rate bias (s; "
+       "first-order Gauss-Markov)", 0.1, 1e6),
     _p("reacquire_after_rejections", 5, "this many consecutive, mutually consistent "
        "rejected fixes of one source, confirmed by another source or by init_baseline_m of "
        "VIO-carried motion, restart the position from them; as many, consistent with one "
@@ -343,6 +349,8 @@ def build_configs(cfg: Mapping[str, Any]) -> tuple[PdrConfig, FusionConfig]:
         reacquire_confirm_m=cfg["reacquire_confirm_m"],
         vio_drift_sigma=cfg["vio_drift_sigma"],
         vio_drift_time_s=cfg["vio_drift_time_s"],
+        vio_yaw_rate_bias_sigma_rad_s=rad(cfg["vio_yaw_rate_bias_sigma_deg_s"]),
+        vio_yaw_rate_bias_time_s=cfg["vio_yaw_rate_bias_time_s"],
         gate_prob_plane_matcher=cfg["gate_prob_plane_matcher"],
         gate_prob_marker_locator=cfg["gate_prob_marker_locator"],
         gate_prob_relocalization=cfg["gate_prob_relocalization"],

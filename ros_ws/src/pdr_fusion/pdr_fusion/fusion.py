@@ -3,7 +3,7 @@ every absolute fix.
 
 State (all in `map`):
 
-    x = [p_x, p_y, theta, delta, b_L, mu, b_x, b_y, v_x, v_y, m_x, m_y, m_yaw]
+    x = [p_x, p_y, theta, delta, b_L, mu, b_x, b_y, v_x, v_y, m_x, m_y, m_yaw, b_yaw, w]
 
 * p: the device (base_link) position (m);
 * theta: yaw of the map <- odom rotation (rad): device yaw in map = yaw_vio + theta, and
@@ -24,7 +24,12 @@ State (all in `map`):
   a tracker that carries the last confident tag heading with a biased gyro, so its fixes
   are off by a heading offset m_yaw for tens of seconds, and their positions by g m_yaw
   (g = cov(p, yaw) / var(yaw) of the fix itself, the lever arm), plus a small position
-  offset m. Gauss-Markov like b (tau_m, s_m, s_myaw).
+  offset m. Gauss-Markov like b (tau_m, s_m, s_myaw);
+* b_yaw: the plane matcher's slowly varying yaw error (off by default);
+* w: the rate of theta, minus VIO's yaw-rate bias (rad/s): VIO's odom turns against the
+  world at a slowly varying rate, so theta follows it while VIO carries the heading,
+  theta <- theta + w dt; learnt while yaw fixes come, it keeps turning theta through the
+  gaps between them. Gauss-Markov (tau_w, s_w); off by default (s_w = 0).
 
 Prediction (the motion model) comes from whichever input covers the time:
 
@@ -92,8 +97,8 @@ from indoorloc_core.geometry import wrap_angle
 
 FloatArray = NDArray[np.float64]
 
-PX, PY, TH, DL, BL, MU, BX, BY, VX, VY, MX, MY, MT, BT = range(14)
-DIM = 14
+PX, PY, TH, DL, BL, MU, BX, BY, VX, VY, MX, MY, MT, BT, WT = range(15)
+DIM = 15
 #: the source whose fixes carry the slowly varying offset b
 BIASED_SOURCE = "plane_matcher"
 SOURCES = ("plane_matcher", "marker_locator", "relocalization")
@@ -154,6 +159,8 @@ class FusionConfig:
     reacquire_confirm_m: float = 0.3
     vio_drift_sigma: float = 0.02
     vio_drift_time_s: float = 25.0
+    vio_yaw_rate_bias_sigma_rad_s: float = 0.0
+    vio_yaw_rate_bias_time_s: float = 300.0
     gate_prob_plane_matcher: float = 0.999
     gate_prob_marker_locator: float = 0.999
     gate_prob_relocalization: float = 0.999
@@ -323,13 +330,14 @@ class FusionFilter:
     def _gauss_markov(self) -> list[tuple[tuple[int, ...], float, float]]:
         """(state indices, steady-state sigma, correlation time) of the Gauss-Markov states:
         the plane bias b (position) and b_yaw, VIO's drift v, the marker bias m (position)
-        and m_yaw."""
+        and m_yaw, VIO's yaw-rate bias w."""
         c = self.config
         out = [((BX, BY), c.plane_bias_sigma_m, c.plane_bias_time_s),
                ((BT,), c.plane_yaw_bias_sigma_rad, c.plane_bias_time_s),
                ((VX, VY), c.vio_drift_sigma, c.vio_drift_time_s),
                ((MX, MY), c.marker_bias_sigma_m, c.marker_bias_time_s),
-               ((MT,), c.marker_yaw_bias_sigma_rad, c.marker_bias_time_s)]
+               ((MT,), c.marker_yaw_bias_sigma_rad, c.marker_bias_time_s),
+               ((WT,), c.vio_yaw_rate_bias_sigma_rad_s, c.vio_yaw_rate_bias_time_s)]
         return [o for o in out if o[2] > 0.0]
 
     def _bias_sigma(self, i: int) -> float:
@@ -417,6 +425,10 @@ class FusionFilter:
         # unchanged;  P = F P F' + Q
         F = np.eye(DIM)
         x = self.x.copy()
+        if vio and c.vio_yaw_rate_bias_sigma_rad_s > 0.0:
+            # theta <- theta + w dt: odom turns at VIO's yaw-rate bias while VIO carries it
+            x[TH] += x[WT] * dt
+            F[TH, WT] = dt
         for idx, sigma, tau in self._gauss_markov():
             phi = math.exp(-dt / tau)  # first-order Gauss-Markov
             for i in idx:
@@ -1227,7 +1239,7 @@ class FusionFilter:
         P[TH, TH] = sig**2 + (0.02 * float(np.hypot(*do)) / float(np.hypot(*dm))) ** 2
         P[BL, BL] = c.length_bias_sigma0_m**2
         P[MU, MU] = c.mount_sigma0_rad**2
-        for i in (BX, BY, BT, VX, VY, MX, MY, MT):
+        for i in (BX, BY, BT, VX, VY, MX, MY, MT, WT):
             P[i, :] = P[:, i] = 0.0
         self._init_bias(P)
         self._couple_bias(P, self._bias_rows(source, np.zeros(2), ()))

@@ -461,3 +461,57 @@ def test_a_persistent_plane_yaw_error_is_covered_by_the_heading_sigma(seed: int)
     assert np.all(np.abs(e) <= 3.0 * s), float(np.max(np.abs(e) / s))
     e0, s0 = _plane_yaw_biased_run(FusionConfig(), seed)  # the default: no such state
     assert float(np.median(np.abs(e0) / s0)) > 3.0
+
+
+# ------------------------------------------------------------------ VIO yaw-rate bias
+def _yaw_rate_run(seed: int, cfg: FusionConfig, rate_dps: float = 0.05,
+                  fixes_until_s: float = 150.0, end_s: float = 250.0
+                  ) -> tuple[float, float]:
+    """A walk whose VIO heading turns against the world at rate_dps (odom yaw = true yaw -
+    theta0 + rate t, the displacements in that turning frame), honest position + yaw fixes
+    at 2 Hz until fixes_until_s, then none. Returns (theta error at end_s, deg; the w
+    state at fixes_until_s, deg/s)."""
+    w = walk(seed, duration_s=end_s + 1.0)
+    rng = np.random.default_rng(200 + seed)
+    f = FusionFilter(cfg)
+    theta0, rate = 0.7, math.radians(rate_dps)
+    odom = np.zeros(2)
+    w_at_gap = math.nan
+    for k, t_s in enumerate(w.t):
+        if t_s > end_s:
+            break
+        t_ns = int(round(t_s * 1e9))
+        drift = -theta0 + rate * t_s  # odom <- map rotation
+        if k:
+            odom = odom + _rot(drift) @ (w.p[k] - w.p[k - 1] + rng.normal(0.0, 0.002, 2))
+        yaw_odom = float(w.yaw[k] + drift)
+        f.vio(VioPose(t_ns, float(odom[0]), float(odom[1]), 0.0, yaw_odom, yaw_odom, 0.01),
+              None, False)
+        if k % 5 == 0 and t_s < fixes_until_s:
+            s, sy = 0.05, math.radians(0.5)
+            m = fix_msg(t_ns, w.p[k] + rng.normal(0.0, s, 2),
+                        float(w.yaw[k] + rng.normal(0.0, sy)), np.diag([s * s, s * s, sy * sy]))
+            fx, _ = fix_from_msg(t_ns, m)
+            assert fx is not None
+            f.fix("relocalization", fx, None, 0.0, t_ns, False)
+        elif math.isnan(w_at_gap) and t_s >= fixes_until_s:
+            w_at_gap = math.degrees(float(f.x[-1]))
+        theta_true = theta0 - rate * t_s
+    err = math.degrees(float(wrap_angle(float(f.x[2]) - theta_true)))
+    return err, w_at_gap
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_the_vio_yaw_rate_bias_is_learnt_and_carries_theta_through_a_gap(seed: int) -> None:
+    """VIO's heading turning at 0.05 deg/s: with the yaw-rate state (sigma 0.05 deg/s, 300 s)
+    the rate is learnt from 150 s of yaw fixes (w = -0.05 deg/s within 30 %) and theta
+    follows it through the 100 s without fixes (the Gauss-Markov mean decays by e^(-t/300),
+    so 0.4-1.4 deg is left on seeds 0-3); without it theta stays where the last fix left it, 5 deg
+    off."""
+    on = FusionConfig(vio_yaw_rate_bias_sigma_rad_s=math.radians(0.05),
+                      vio_yaw_rate_bias_time_s=300.0)
+    err_on, w_on = _yaw_rate_run(seed, on)
+    err_off, _ = _yaw_rate_run(seed, FusionConfig())
+    assert w_on == pytest.approx(-0.05, rel=0.3)
+    assert abs(err_on) < 2.0, err_on
+    assert abs(err_off) > 4.0, err_off
