@@ -259,8 +259,8 @@ pdr_fusion:
     vio_drift_time_s: 25.0
     # Steady-state sigma of VIO's yaw-rate bias, a state of the filter: learnt from yaw
     # fixes, it keeps turning the map <- odom rotation between them (deg/s; 0: none, the
-    # default: not yet benchmarked, see docs/pdr_fusion.md). Default: 0.0. Range: 0.0 ..
-    # 10.0. [ADVANCED]
+    # default: with plane_yaw_bias_sigma_deg it helped only VIO + planes runs, see
+    # docs/pdr_fusion.md). Default: 0.0. Range: 0.0 .. 10.0. [ADVANCED]
     vio_yaw_rate_bias_sigma_deg_s: 0.0
     # Correlation time of VIO's yaw-rate bias (s; first-order Gauss-Markov). Default:
     # 300.0. Range: 0.1 .. 1000000.0. [ADVANCED]

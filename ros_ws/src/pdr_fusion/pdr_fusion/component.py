@@ -215,8 +215,8 @@ PARAMS: tuple[ParamSpec, ...] = (
        "Gauss-Markov)", 0.1, 1e6),
     _p("vio_yaw_rate_bias_sigma_deg_s", 0.0, "steady-state sigma of VIO's yaw-rate bias, a "
        "state of the filter: learnt from yaw fixes, it keeps turning the map <- odom "
-       "rotation between them (deg/s; 0: none, the default: not yet benchmarked, see "
-       "docs/pdr_fusion.md)", 0.0, 10.0),
+       "rotation between them (deg/s; 0: none, the default: with plane_yaw_bias_sigma_deg it "
+       "helped only VIO + planes runs, see docs/pdr_fusion.md)", 0.0, 10.0),
     _p("vio_yaw_rate_bias_time_s", 300.0, "correlation time of VIO's yaw-rate bias (s; "
        "first-order Gauss-Markov)", 0.1, 1e6),
     _p("reacquire_after_rejections", 5, "this many consecutive, mutually consistent "

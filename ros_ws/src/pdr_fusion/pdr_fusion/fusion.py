@@ -108,6 +108,10 @@ SOURCE_BIAS: dict[str, tuple[tuple[int, int] | None, int | None]] = {
     "marker_locator": ((MX, MY), MT),
     "relocalization": (None, None),
 }
+#: every source's bias states (the rows `_couple_bias` carries into a state taken from a fix)
+SOURCE_BIAS_STATES: tuple[int, ...] = tuple(
+    i for pos_b, yaw_b in SOURCE_BIAS.values()
+    for i in (*(pos_b or ()), *(() if yaw_b is None else (yaw_b,))))
 
 
 @dataclass(frozen=True)
@@ -327,18 +331,21 @@ class FusionFilter:
         for i in (TH, DL, MU):
             x[i] = wrap_angle(float(x[i]))
 
-    def _gauss_markov(self) -> list[tuple[tuple[int, ...], float, float]]:
-        """(state indices, steady-state sigma, correlation time) of the Gauss-Markov states:
-        the plane bias b (position) and b_yaw, VIO's drift v, the marker bias m (position)
-        and m_yaw, VIO's yaw-rate bias w."""
+    def _gauss_markov_table(self) -> list[tuple[tuple[int, ...], float, float]]:
+        """(state indices, steady-state sigma, correlation time) of every Gauss-Markov
+        state: the plane bias b (position) and b_yaw, VIO's drift v, the marker bias m
+        (position) and m_yaw, VIO's yaw-rate bias w."""
         c = self.config
-        out = [((BX, BY), c.plane_bias_sigma_m, c.plane_bias_time_s),
-               ((BT,), c.plane_yaw_bias_sigma_rad, c.plane_bias_time_s),
-               ((VX, VY), c.vio_drift_sigma, c.vio_drift_time_s),
-               ((MX, MY), c.marker_bias_sigma_m, c.marker_bias_time_s),
-               ((MT,), c.marker_yaw_bias_sigma_rad, c.marker_bias_time_s),
-               ((WT,), c.vio_yaw_rate_bias_sigma_rad_s, c.vio_yaw_rate_bias_time_s)]
-        return [o for o in out if o[2] > 0.0]
+        return [((BX, BY), c.plane_bias_sigma_m, c.plane_bias_time_s),
+                ((BT,), c.plane_yaw_bias_sigma_rad, c.plane_bias_time_s),
+                ((VX, VY), c.vio_drift_sigma, c.vio_drift_time_s),
+                ((MX, MY), c.marker_bias_sigma_m, c.marker_bias_time_s),
+                ((MT,), c.marker_yaw_bias_sigma_rad, c.marker_bias_time_s),
+                ((WT,), c.vio_yaw_rate_bias_sigma_rad_s, c.vio_yaw_rate_bias_time_s)]
+
+    def _gauss_markov(self) -> list[tuple[tuple[int, ...], float, float]]:
+        """The rows of `_gauss_markov_table` with a correlation time (the modelled ones)."""
+        return [o for o in self._gauss_markov_table() if o[2] > 0.0]
 
     def _bias_sigma(self, i: int) -> float:
         """Steady-state sigma of bias state i, from the one table of `_gauss_markov` (0 when
@@ -1136,7 +1143,7 @@ class FusionFilter:
         """A state x = z + D b taken from a fix whose bias states b have the covariance Sb
         (diagonal, in P): cov(x) = R + D Sb D', cov(x, b) = D Sb (in place)."""
         sb = np.zeros((DIM, DIM))
-        for i in (BX, BY, BT, MX, MY, MT):
+        for i in SOURCE_BIAS_STATES:
             sb[i, i] = P[i, i]
         ds = D @ sb
         P += ds @ D.T + ds + ds.T
@@ -1239,8 +1246,9 @@ class FusionFilter:
         P[TH, TH] = sig**2 + (0.02 * float(np.hypot(*do)) / float(np.hypot(*dm))) ** 2
         P[BL, BL] = c.length_bias_sigma0_m**2
         P[MU, MU] = c.mount_sigma0_rad**2
-        for i in (BX, BY, BT, VX, VY, MX, MY, MT, WT):
-            P[i, :] = P[:, i] = 0.0
+        for idx, _, _ in self._gauss_markov_table():
+            P[idx, :] = 0.0
+            P[:, idx] = 0.0
         self._init_bias(P)
         self._couple_bias(P, self._bias_rows(source, np.zeros(2), ()))
         self.ekf.x, self.ekf.P = x, P

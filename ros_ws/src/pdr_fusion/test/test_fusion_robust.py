@@ -17,7 +17,7 @@ import pytest
 from indoorloc_core import msgs
 from indoorloc_core.geometry import quat_from_yaw, wrap_angle
 from pdr_fusion.adapters import fix_from_msg
-from pdr_fusion.fusion import FusionConfig, FusionFilter, VioPose
+from pdr_fusion.fusion import TH, WT, FusionConfig, FusionFilter, VioPose
 
 S = 1_000_000_000
 
@@ -495,9 +495,9 @@ def _yaw_rate_run(seed: int, cfg: FusionConfig, rate_dps: float = 0.05,
             assert fx is not None
             f.fix("relocalization", fx, None, 0.0, t_ns, False)
         elif math.isnan(w_at_gap) and t_s >= fixes_until_s:
-            w_at_gap = math.degrees(float(f.x[-1]))
+            w_at_gap = math.degrees(float(f.x[WT]))
         theta_true = theta0 - rate * t_s
-    err = math.degrees(float(wrap_angle(float(f.x[2]) - theta_true)))
+    err = math.degrees(float(wrap_angle(float(f.x[TH]) - theta_true)))
     return err, w_at_gap
 
 
