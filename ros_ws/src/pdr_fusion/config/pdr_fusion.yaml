@@ -234,17 +234,22 @@ pdr_fusion:
     plane_yaw_bias_sigma_deg: 0.0
     # Steady-state sigma of the marker locator's slowly varying position error, a state of
     # the filter like the plane matcher's (its fixes share one heading tracker's and one
-    # tag's error for tens of seconds) (m; 0: none). Default: 0.1. Range: 0.0 .. 100.0.
-    # [ADVANCED]
+    # tag's error for tens of seconds) (m; 0: none; with marker_bias_from_data the largest
+    # it can become). Default: 0.1. Range: 0.0 .. 100.0. [ADVANCED]
     marker_bias_sigma_m: 0.1
     # Steady-state sigma of the marker locator's slowly varying heading error, a state of
     # the filter: it enters the fix's yaw and, through the fix's own position-yaw
-    # covariance (the lever arm), its position (deg; 0: none). Default: 10.0. Range: 0.0 ..
-    # 180.0. [ADVANCED]
+    # covariance (the lever arm), its position (deg; 0: none; with marker_bias_from_data the
+    # largest it can become). Default: 10.0. Range: 0.0 .. 180.0. [ADVANCED]
     marker_yaw_bias_sigma_deg: 10.0
     # Correlation time of the marker locator's errors (s; first-order Gauss-Markov).
     # Default: 30.0. Range: 0.1 .. 1000000.0. [ADVANCED]
     marker_bias_time_s: 30.0
+    # The marker bias states' sigmas (marker_bias_sigma_m, marker_yaw_bias_sigma_deg) are
+    # the largest they can become: each follows how far the accepted marker fixes stay off
+    # the filter's prediction, one sign, over marker_bias_time_s (covariance matching);
+    # false: always the configured sigmas. Default: true. [ADVANCED]
+    marker_bias_from_data: true
     # Huber weighting of accepted fixes: a fix whose normalised innovation exceeds this
     # chi-square probability counts with its covariance inflated until it meets it (1:
     # off). Default: 0.95. Range: 0.5 .. 1.0. [ADVANCED]

@@ -194,14 +194,19 @@ PARAMS: tuple[ParamSpec, ...] = (
        "docs/pdr_fusion.md)", 0.0, 45.0),
     _p("marker_bias_sigma_m", 0.1, "steady-state sigma of the marker locator's slowly "
        "varying position error, a state of the filter like the plane matcher's (its fixes "
-       "share one heading tracker's and one tag's error for tens of seconds) (m; 0: none)",
-       0.0, 100.0),
+       "share one heading tracker's and one tag's error for tens of seconds) (m; 0: none; "
+       "with marker_bias_from_data the largest it can become)", 0.0, 100.0),
     _p("marker_yaw_bias_sigma_deg", 10.0, "steady-state sigma of the marker locator's slowly "
        "varying heading error, a state of the filter: it enters the fix's yaw and, through "
-       "the fix's own position-yaw covariance (the lever arm), its position (deg; 0: none)",
-       0.0, 180.0),
+       "the fix's own position-yaw covariance (the lever arm), its position (deg; 0: none; "
+       "with marker_bias_from_data the largest it can become)", 0.0, 180.0),
     _p("marker_bias_time_s", 30.0, "correlation time of the marker locator's errors (s; "
        "first-order Gauss-Markov)", 0.1, 1e6),
+    _p("marker_bias_from_data", True, "the marker bias states' sigmas "
+       "(marker_bias_sigma_m, marker_yaw_bias_sigma_deg) are the largest they can become: "
+       "each follows how far the accepted marker fixes stay off the filter's prediction, "
+       "one sign, over marker_bias_time_s (covariance matching); false: always the "
+       "configured sigmas"),
     _p("fix_robust_prob", 0.95, "Huber weighting of accepted fixes: a fix whose normalised "
        "innovation exceeds this chi-square probability counts with its covariance inflated "
        "until it meets it (1: off)", 0.5, 1.0),
@@ -345,6 +350,7 @@ def build_configs(cfg: Mapping[str, Any]) -> tuple[PdrConfig, FusionConfig]:
         marker_bias_sigma_m=cfg["marker_bias_sigma_m"],
         marker_yaw_bias_sigma_rad=rad(cfg["marker_yaw_bias_sigma_deg"]),
         marker_bias_time_s=cfg["marker_bias_time_s"],
+        marker_bias_from_data=cfg["marker_bias_from_data"],
         fix_robust_prob=cfg["fix_robust_prob"],
         reacquire_confirm_m=cfg["reacquire_confirm_m"],
         vio_drift_sigma=cfg["vio_drift_sigma"],

@@ -113,6 +113,46 @@ SOURCE_BIAS_STATES: tuple[int, ...] = tuple(
     i for pos_b, yaw_b in SOURCE_BIAS.values()
     for i in (*(pos_b or ()), *(() if yaw_b is None else (yaw_b,))))
 
+#: the bias states whose sigma `marker_bias_from_data` learns (`_learn_bias`)
+LEARNT_BIAS_SOURCE = "marker_locator"
+
+
+@dataclass
+class PersistentOffset:
+    """How large a source's persistent offset is, from its residuals `r` against the
+    filter's prediction: each with the variance `var` of its own noise (independent from
+    fix to fix) and `ref_var` of the prediction (the filter's own error, common to nearby
+    fixes). An exponentially weighted mean over `tau_s` (weights w = e^(-age / tau_s)):
+
+        r_bar = sum(w r) / sum(w)
+        sigma^2 = max(r_bar^2 - sum(w^2 var) / sum(w)^2 - sum(w ref_var) / sum(w), 0)
+
+    (covariance matching: the part of the mean residual that neither the fixes' noise,
+    averaged down, nor the filter's own uncertainty, not averaged down, explains)."""
+
+    tau_s: float
+    sw: float = 0.0
+    swr: float = 0.0
+    sw2v: float = 0.0
+    swq: float = 0.0
+    t_ns: int | None = None
+
+    def add(self, t_ns: int, r: float, var: float, ref_var: float) -> None:
+        a = 1.0 if self.t_ns is None else math.exp(-max(t_ns - self.t_ns, 0) * 1e-9
+                                                    / self.tau_s)
+        self.sw = a * self.sw + 1.0
+        self.swr = a * self.swr + r
+        self.sw2v = a * a * self.sw2v + var
+        self.swq = a * self.swq + ref_var
+        self.t_ns = t_ns if self.t_ns is None else max(self.t_ns, t_ns)
+
+    def sigma(self) -> float:
+        if self.sw <= 0.0:
+            return 0.0
+        mean = self.swr / self.sw
+        explained = self.sw2v / (self.sw * self.sw) + self.swq / self.sw
+        return math.sqrt(max(mean * mean - explained, 0.0))
+
 
 @dataclass(frozen=True)
 class FusionConfig:
@@ -159,6 +199,7 @@ class FusionConfig:
     marker_bias_sigma_m: float = 0.1
     marker_yaw_bias_sigma_rad: float = math.radians(10.0)
     marker_bias_time_s: float = 30.0
+    marker_bias_from_data: bool = True
     fix_robust_prob: float = 0.95
     reacquire_confirm_m: float = 0.3
     vio_drift_sigma: float = 0.02
@@ -256,6 +297,16 @@ def _residual(angles: tuple[int, ...]) -> Callable[[FloatArray, FloatArray], Flo
     return res
 
 
+def _yaw_bias_offset(lever: FloatArray, m: float) -> tuple[FloatArray, FloatArray]:
+    """A fix placed from a tag through a heading m too far: its position is off by
+    (R(-m) - I) d, d = (-g_y, g_x) the device-to-tag offset as the fix saw it (g its lever
+    arm, cov(p, yaw) / var(yaw)); returns that offset and its derivative in m,
+    -J R(-m) d (J the 90 deg turn), which is g at m = 0 (the linear model p + g m)."""
+    d = np.array([-lever[1], lever[0]])
+    rd = _rot(-m) @ d
+    return rd - d, np.array([rd[1], -rd[0]])
+
+
 def _rot(a: float) -> FloatArray:
     c, s = math.cos(a), math.sin(a)
     return np.array([[c, -s], [s, c]])
@@ -267,6 +318,11 @@ class FusionFilter:
 
     def __init__(self, config: FusionConfig | None = None) -> None:
         self.config = config or FusionConfig()
+        # `_learn_bias`: per learnt bias state, its sigma so far and its residuals' offset
+        pos_b, yaw_b = SOURCE_BIAS[LEARNT_BIAS_SOURCE]
+        self._bias_learnt: dict[int, float] = {i: 0.0 for i in (*(pos_b or ()), yaw_b)
+                                               if i is not None}
+        self._offsets: dict[int, PersistentOffset] = {}
         self.ekf = _Ekf(dim_x=DIM, dim_z=2)
         self.ekf.x = np.zeros(DIM)
         self.ekf.P = np.eye(DIM)
@@ -331,10 +387,10 @@ class FusionFilter:
         for i in (TH, DL, MU):
             x[i] = wrap_angle(float(x[i]))
 
-    def _gauss_markov_table(self) -> list[tuple[tuple[int, ...], float, float]]:
-        """(state indices, steady-state sigma, correlation time) of every Gauss-Markov
-        state: the plane bias b (position) and b_yaw, VIO's drift v, the marker bias m
-        (position) and m_yaw, VIO's yaw-rate bias w."""
+    def _gauss_markov_cfg(self) -> list[tuple[tuple[int, ...], float, float]]:
+        """(state indices, configured steady-state sigma, correlation time) of every
+        Gauss-Markov state: the plane bias b (position) and b_yaw, VIO's drift v, the marker
+        bias m (position) and m_yaw, VIO's yaw-rate bias w."""
         c = self.config
         return [((BX, BY), c.plane_bias_sigma_m, c.plane_bias_time_s),
                 ((BT,), c.plane_yaw_bias_sigma_rad, c.plane_bias_time_s),
@@ -342,6 +398,15 @@ class FusionFilter:
                 ((MX, MY), c.marker_bias_sigma_m, c.marker_bias_time_s),
                 ((MT,), c.marker_yaw_bias_sigma_rad, c.marker_bias_time_s),
                 ((WT,), c.vio_yaw_rate_bias_sigma_rad_s, c.vio_yaw_rate_bias_time_s)]
+
+    def _gauss_markov_table(self) -> list[tuple[tuple[int, ...], float, float]]:
+        """`_gauss_markov_cfg` with the marker bias states' sigmas as learnt: with
+        `marker_bias_from_data`, what the marker fixes have shown (`_learn_bias`), at most
+        the configured sigma."""
+        if not self.config.marker_bias_from_data:
+            return self._gauss_markov_cfg()
+        return [(idx, min(sig, self._bias_learnt[idx[0]]) if idx[0] in self._bias_learnt
+                 else sig, tau) for idx, sig, tau in self._gauss_markov_cfg()]
 
     def _gauss_markov(self) -> list[tuple[tuple[int, ...], float, float]]:
         """The rows of `_gauss_markov_table` with a correlation time (the modelled ones)."""
@@ -746,6 +811,8 @@ class FusionFilter:
         alpha = self._robust_scale(y, hph, R, float(chi2.ppf(c.fix_robust_prob, n)))
         if alpha > 1.0:
             counts["downweighted"] = counts.get("downweighted", 0) + 1
+        if source == LEARNT_BIAS_SOURCE and c.marker_bias_from_data:
+            self._learn_bias(fx.t_ns, z, h, H, R, angles)
         self._update(z, h, H, alpha * R, angles)
         if math.isfinite(fx.z_var) and fx.z_var < 1e3:
             self.z_m, self.z_var = fx.z, max(fx.z_var, 1e-4)
@@ -753,6 +820,47 @@ class FusionFilter:
         self._record(self.t_ns or now_ns)
         self._release(self.t_ns or now_ns)
         return FixResult("accepted", d2, thr)
+
+    def _learn_bias(self, t_ns: int, z: FloatArray, h: FloatArray, H: FloatArray,
+                    R: FloatArray, angles: tuple[int, ...]) -> None:
+        """With `marker_bias_from_data`, each row of an accepted marker fix against the
+        filter's prediction without the bias state of that row (x: m_x, y: m_y, yaw: m_yaw)
+        feeds a `PersistentOffset` over `marker_bias_time_s`; the state's sigma becomes what
+        that shows (the position pair: the RMS of its two; at most the configured sigma),
+        and when it grows, the state's variance grows by the same amount. Fixes that agree
+        with the other sources keep the bias states near zero and their full weight; fixes
+        that stay off by one sign get bias states of that size. A bias nothing else
+        observes (marker fixes the only absolute source) is not learnt."""
+        tau = self.config.marker_bias_time_s
+        pos_b, yaw_b = SOURCE_BIAS[LEARNT_BIAS_SOURCE]
+        cfg = {idx[0]: sig for idx, sig, _ in self._gauss_markov_cfg()}
+        groups: list[tuple[tuple[int, ...], tuple[int, ...]]] = (
+            [((*pos_b,), (0, 1))] if pos_b is not None else [])
+        if yaw_b is not None and len(z) == 3:
+            groups.append(((yaw_b,), (2,)))
+        P = self.P.copy()
+        for states, rows in groups:
+            cap = cfg[states[0]]
+            if cap <= 0.0:
+                continue
+            var_sum = 0.0
+            for i, k in zip(states, rows):
+                row = H[k].copy()
+                row[list(states)] = 0.0  # the prediction without this row's bias state
+                pred = float(h[k] - H[k, i] * self.x[i])
+                r = float(z[k] - pred)
+                if k in angles:
+                    r = float(wrap_angle(r))
+                off = self._offsets.setdefault(i, PersistentOffset(tau))
+                off.add(t_ns, r, float(R[k, k]), float(row @ self.P @ row))
+                var_sum += off.sigma() ** 2
+            new = min(cap, math.sqrt(var_sum / len(states)))
+            old = self._bias_learnt[states[0]]
+            for i in states:
+                if new > old:
+                    P[i, i] += new * new - old * old
+                self._bias_learnt[i] = new
+        self.ekf.P = P
 
     def _fix_cov(self, fx: Fix) -> tuple[FloatArray, bool, float, FloatArray, FloatArray]:
         """(position covariance, has_yaw, yaw variance, cov(position, yaw), lever arm) of a
@@ -797,13 +905,17 @@ class FusionFilter:
         e = np.eye(DIM)
         h_list = [float(x[PX]), float(x[PY])]
         H_rows = [e[PX].copy(), e[PY].copy()]
+        yaw_term = (yaw_b is not None and self._bias_sigma(yaw_b) > 0.0
+                    and bool(np.any(lever)))
+        if yaw_term:  # + (R(-m_yaw) - I) d: the offset d turned back by the yaw bias
+            off, jac = _yaw_bias_offset(lever, float(x[yaw_b]))
         for k in range(2):
             if pos_b is not None and self._bias_sigma(pos_b[k]) > 0.0:  # h = p + b
                 h_list[k] += float(x[pos_b[k]])
                 H_rows[k][pos_b[k]] = 1.0
-            if yaw_b is not None and self._bias_sigma(yaw_b) > 0.0:  # + g m_yaw
-                h_list[k] += float(lever[k] * x[yaw_b])
-                H_rows[k][yaw_b] = float(lever[k])
+            if yaw_term:
+                h_list[k] += float(off[k])
+                H_rows[k][yaw_b] = float(jac[k])
         z_list = [fx.x + float(shift[0]), fx.y + float(shift[1])]
         yaw_row = None
         if has_yaw:
@@ -1088,6 +1200,8 @@ class FusionFilter:
                 P[i, :] = P[:, i] = 0.0
                 P[i, i] = self._bias_sigma(i) ** 2
                 self.ekf.x, self.ekf.P = x, P
+            for i in self._bias_indices(src):  # shown against the wrong hypothesis too
+                self._offsets.pop(i, None)
             self._rejected.pop(src, None)
         self._overturned |= old
         self._rejected.pop(source, None)

@@ -63,13 +63,20 @@ def fix_msg(t_ns: int, xy: np.ndarray, yaw: float, cov3: np.ndarray) -> object:
 
 def run(seed: int, markers: bool, cfg: FusionConfig | None = None) -> np.ndarray:
     """Position errors (m) of the filter at every VIO pose after the first 10 s."""
+    return run_filter(seed, markers, cfg)[0]
+
+
+def run_filter(seed: int, markers: bool, cfg: FusionConfig | None = None,
+               biased: bool = True) -> tuple[np.ndarray, FusionFilter]:
+    """`run`'s errors and its filter at the end (`biased` False: the marker-like fixes'
+    heading error is 0)."""
     w = walk(seed)
     rng = np.random.default_rng(100 + seed)
     f = FusionFilter(cfg or FusionConfig())
     theta0 = 0.7  # odom is rotated and shifted against map
     r0 = _rot(-theta0)
     odom = np.zeros(2)
-    heading_err = math.radians(rng.uniform(8.0, 15.0))
+    heading_err = math.radians(rng.uniform(8.0, 15.0)) if biased else 0.0
     errs = []
     for k, t_s in enumerate(w.t):
         t_ns = int(round(t_s * 1e9))
@@ -96,7 +103,8 @@ def run(seed: int, markers: bool, cfg: FusionConfig | None = None) -> np.ndarray
             d = tag - w.p[k]
             z = tag - _rot(eps) @ d + rng.normal(0.0, 0.03, 2)
             sy, si = math.radians(4.0), 0.05
-            jac = np.array([d[1], -d[0]])  # d z / d eps at eps = 0
+            dm = _rot(eps) @ d  # the device-to-tag offset as the locator measured it
+            jac = np.array([dm[1], -dm[0]])  # d z / d eps at the locator's own estimate
             cov3 = np.zeros((3, 3))
             cov3[:2, :2] = si * si * np.eye(2) + np.outer(jac, jac) * sy * sy
             cov3[:2, 2] = cov3[2, :2] = jac * sy * sy
@@ -108,7 +116,7 @@ def run(seed: int, markers: bool, cfg: FusionConfig | None = None) -> np.ndarray
             f.fix("marker_locator", fx, None, 0.0, t_ns, False)
         if t_s >= 10.0 and f.initialized:
             errs.append(float(np.hypot(*(f.x[:2] - w.p[k]))))
-    return np.array(errs)
+    return np.array(errs), f
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
@@ -125,6 +133,66 @@ def test_a_biased_overconfident_source_cannot_pull_from_an_unbiased_one(seed: in
 
     assert rmse(both) <= rmse(alone) + 0.05, (rmse(both), rmse(alone))
     assert both.max() <= alone.max() + 0.10, (both.max(), alone.max())
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_the_marker_bias_sigmas_are_learnt_from_the_fixes(seed: int) -> None:
+    """`marker_bias_from_data`: on the same walk, marker fixes whose heading is 8-15 deg off
+    give m_yaw a sigma of that size (at most the configured 10 deg), and m_yaw learns the
+    offset; unbiased ones leave it below 1 deg, so their yaws keep their weight (with the
+    configured sigmas, the state would stay at 10 deg either way)."""
+    from pdr_fusion.fusion import MT
+
+    biased = run_filter(seed, markers=True)[1]
+    assert math.radians(6.0) <= biased._bias_learnt[MT] <= math.radians(10.0)
+    assert biased._bias_sigma(MT) == biased._bias_learnt[MT]
+    assert math.radians(6.0) <= biased.x[MT] <= math.radians(18.0)
+    honest = run_filter(seed, markers=True, biased=False)[1]
+    assert honest._bias_learnt[MT] < math.radians(1.0)
+    fixed = run_filter(seed, markers=True, cfg=FusionConfig(marker_bias_from_data=False),
+                       biased=False)[1]
+    assert fixed._bias_sigma(MT) == pytest.approx(math.radians(10.0))
+
+
+def test_persistent_offset_against_a_hand_computation() -> None:
+    """Three residuals 1 s and 2 s apart over tau = 2 s: weights e^(-3/2), e^(-2/2), 1;
+    sigma^2 = r_bar^2 - sum(w^2 var) / sum(w)^2 - sum(w ref_var) / sum(w)."""
+    from pdr_fusion.fusion import PersistentOffset
+
+    off = PersistentOffset(2.0)
+    assert off.sigma() == 0.0
+    data = [(0, 0.30, 0.01, 0.002), (1 * S, 0.20, 0.02, 0.001), (3 * S, 0.25, 0.01, 0.003)]
+    for t, r, v, q in data:
+        off.add(t, r, v, q)
+    w = np.exp(-np.array([3.0, 2.0, 0.0]) / 2.0)
+    r, v, q = (np.array([d[i] for d in data]) for i in (1, 2, 3))
+    mean = float(w @ r / w.sum())
+    want = mean**2 - float(w**2 @ v) / w.sum() ** 2 - float(w @ q) / w.sum()
+    assert off.sigma() == pytest.approx(math.sqrt(want), rel=1e-12)
+    noisy = PersistentOffset(2.0)
+    noisy.add(0, 0.1, 0.04, 0.0)  # a residual its own noise explains
+    assert noisy.sigma() == 0.0
+
+
+@pytest.mark.parametrize("eps_deg", [-20.0, 3.0, 15.0])
+def test_the_yaw_bias_offset_is_the_exact_rotation(eps_deg: float) -> None:
+    """A fix placed from a tag through a heading eps too far lies at p + (I - R(eps)) d
+    (d: the true device-to-tag offset); `_yaw_bias_offset` of its lever arm (from the
+    offset the fix saw, R(eps) d) at m = eps gives exactly that offset, and its derivative
+    is the lever arm at m = 0 and the numerical derivative elsewhere."""
+    from pdr_fusion.fusion import _yaw_bias_offset
+
+    eps = math.radians(eps_deg)
+    d = np.array([3.0, -1.5])
+    dm = _rot(eps) @ d
+    g = np.array([dm[1], -dm[0]])
+    off, _ = _yaw_bias_offset(g, eps)
+    assert np.allclose(off, d - dm, atol=1e-12)
+    assert np.allclose(_yaw_bias_offset(g, 0.0)[0], 0.0)
+    assert np.allclose(_yaw_bias_offset(g, 0.0)[1], g)
+    h = 1e-6
+    num = (_yaw_bias_offset(g, eps + h)[0] - _yaw_bias_offset(g, eps - h)[0]) / (2 * h)
+    assert np.allclose(_yaw_bias_offset(g, eps)[1], num, atol=1e-6)
 
 
 # ------------------------------------------------------------------ re-acquisition
@@ -204,12 +272,15 @@ def test_rejected_fixes_do_not_raise_the_adaptive_scale() -> None:
 # ------------------------------------------------------------------ one update by hand
 def test_one_marker_fix_update_against_a_hand_computation() -> None:
     """One marker fix with its (x, y, yaw) cross-covariance on a filter in a known state:
-    x and P after the update equal the Kalman update computed here by hand, with
-    h = [p + m + g m_yaw, yaw_vio + theta + m_yaw], g = cov(p, yaw) / var(yaw)."""
+    x and P after the update equal the (extended) Kalman update computed here by hand, with
+    h = [p + m + (R(-m_yaw) - I) d, yaw_vio + theta + m_yaw], d = (-g_y, g_x) the
+    device-to-tag offset the fix was placed with, g = cov(p, yaw) / var(yaw) (the bias
+    states' sigmas as configured: `marker_bias_from_data` off)."""
     from pdr_fusion.fusion import DIM, MT, MX, MY, PX, PY, TH
 
     cfg = FusionConfig(fix_correlation_time_s=0.0, fix_robust_prob=1.0,
-                       fix_min_sigma_m=0.0, fix_min_yaw_sigma_rad=0.0)
+                       fix_min_sigma_m=0.0, fix_min_yaw_sigma_rad=0.0,
+                       marker_bias_from_data=False)
     f = FusionFilter(cfg)
     f.vio(VioPose(0, 0.0, 0.0, 0.0, 0.1, 0.1, 0.01), None, False)
     m0 = fix_msg(0, np.array([1.0, 2.0]), 0.4, np.diag([0.1**2, 0.1**2, 0.05**2]))
@@ -233,12 +304,15 @@ def test_one_marker_fix_update_against_a_hand_computation() -> None:
     assert f.fix("marker_locator", fx, None, 0.0, 0, False).status == "accepted"
     # by hand
     g = cov3[:2, 2] / cov3[2, 2]
+    d = np.array([-g[1], g[0]])
+    c, s = math.cos(x0[MT]), math.sin(x0[MT])
+    rd = np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1]])  # R(-m_yaw) d
     H = np.zeros((3, DIM))
     H[0, PX] = H[0, MX] = 1.0
     H[1, PY] = H[1, MY] = 1.0
-    H[0, MT], H[1, MT] = g
+    H[0, MT], H[1, MT] = rd[1], -rd[0]  # d/dm_yaw of R(-m_yaw) d
     H[2, TH] = H[2, MT] = 1.0
-    h = np.array([x0[PX] + x0[MX] + g[0] * x0[MT], x0[PY] + x0[MY] + g[1] * x0[MT],
+    h = np.array([x0[PX] + x0[MX] + rd[0] - d[0], x0[PY] + x0[MY] + rd[1] - d[1],
                   0.1 + x0[TH] + x0[MT]])
     R = cov3.copy()
     R[2, 2] += math.radians(0.2) ** 2  # the VIO yaw reference's own noise
