@@ -245,11 +245,13 @@ pdr_fusion:
     # Correlation time of the marker locator's errors (s; first-order Gauss-Markov).
     # Default: 30.0. Range: 0.1 .. 1000000.0. [ADVANCED]
     marker_bias_time_s: 30.0
-    # The marker bias states' sigmas (marker_bias_sigma_m, marker_yaw_bias_sigma_deg) are
-    # the largest they can become: each follows how far the accepted marker fixes stay off
-    # the filter's prediction, one sign, over marker_bias_time_s (covariance matching);
-    # false: always the configured sigmas. Default: true. [ADVANCED]
-    marker_bias_from_data: true
+    # Experimental: the marker bias states' sigmas (marker_bias_sigma_m,
+    # marker_yaw_bias_sigma_deg) are the largest they can become: each follows how far the
+    # accepted marker fixes stay off the filter's prediction, one sign, over
+    # marker_bias_time_s (covariance matching); false, the default: always the configured
+    # sigmas (true lets a marker heading bias larger than the gate overturn the plane
+    # matcher, see docs/pdr_fusion.md). Default: false. [ADVANCED]
+    marker_bias_from_data: false
     # Huber weighting of accepted fixes: a fix whose normalised innovation exceeds this
     # chi-square probability counts with its covariance inflated until it meets it (1:
     # off). Default: 0.95. Range: 0.5 .. 1.0. [ADVANCED]

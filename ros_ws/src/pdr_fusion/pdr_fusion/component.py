@@ -202,11 +202,12 @@ PARAMS: tuple[ParamSpec, ...] = (
        "with marker_bias_from_data the largest it can become)", 0.0, 180.0),
     _p("marker_bias_time_s", 30.0, "correlation time of the marker locator's errors (s; "
        "first-order Gauss-Markov)", 0.1, 1e6),
-    _p("marker_bias_from_data", True, "the marker bias states' sigmas "
+    _p("marker_bias_from_data", False, "experimental: the marker bias states' sigmas "
        "(marker_bias_sigma_m, marker_yaw_bias_sigma_deg) are the largest they can become: "
        "each follows how far the accepted marker fixes stay off the filter's prediction, "
-       "one sign, over marker_bias_time_s (covariance matching); false: always the "
-       "configured sigmas"),
+       "one sign, over marker_bias_time_s (covariance matching); false, the default: always "
+       "the configured sigmas (true lets a marker heading bias larger than the gate "
+       "overturn the plane matcher, see docs/pdr_fusion.md)"),
     _p("fix_robust_prob", 0.95, "Huber weighting of accepted fixes: a fix whose normalised "
        "innovation exceeds this chi-square probability counts with its covariance inflated "
        "until it meets it (1: off)", 0.5, 1.0),

@@ -199,7 +199,7 @@ class FusionConfig:
     marker_bias_sigma_m: float = 0.1
     marker_yaw_bias_sigma_rad: float = math.radians(10.0)
     marker_bias_time_s: float = 30.0
-    marker_bias_from_data: bool = True
+    marker_bias_from_data: bool = False
     fix_robust_prob: float = 0.95
     reacquire_confirm_m: float = 0.3
     vio_drift_sigma: float = 0.02
@@ -832,6 +832,8 @@ class FusionFilter:
         that stay off by one sign get bias states of that size. A bias nothing else
         observes (marker fixes the only absolute source) is not learnt."""
         tau = self.config.marker_bias_time_s
+        if tau <= 0.0:  # not modelled
+            return
         pos_b, yaw_b = SOURCE_BIAS[LEARNT_BIAS_SOURCE]
         cfg = {idx[0]: sig for idx, sig, _ in self._gauss_markov_cfg()}
         groups: list[tuple[tuple[int, ...], tuple[int, ...]]] = (
@@ -1200,7 +1202,8 @@ class FusionFilter:
                 P[i, :] = P[:, i] = 0.0
                 P[i, i] = self._bias_sigma(i) ** 2
                 self.ekf.x, self.ekf.P = x, P
-            for i in self._bias_indices(src):  # shown against the wrong hypothesis too
+            pos_b, yaw_b = SOURCE_BIAS[src]  # shown against the wrong hypothesis too
+            for i in (*(pos_b or ()), *(() if yaw_b is None else (yaw_b,))):
                 self._offsets.pop(i, None)
             self._rejected.pop(src, None)
         self._overturned |= old

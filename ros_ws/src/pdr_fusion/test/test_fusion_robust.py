@@ -143,11 +143,12 @@ def test_the_marker_bias_sigmas_are_learnt_from_the_fixes(seed: int) -> None:
     configured sigmas, the state would stay at 10 deg either way)."""
     from pdr_fusion.fusion import MT
 
-    biased = run_filter(seed, markers=True)[1]
+    learn = FusionConfig(marker_bias_from_data=True)
+    biased = run_filter(seed, markers=True, cfg=learn)[1]
     assert math.radians(6.0) <= biased._bias_learnt[MT] <= math.radians(10.0)
     assert biased._bias_sigma(MT) == biased._bias_learnt[MT]
     assert math.radians(6.0) <= biased.x[MT] <= math.radians(18.0)
-    honest = run_filter(seed, markers=True, biased=False)[1]
+    honest = run_filter(seed, markers=True, cfg=learn, biased=False)[1]
     assert honest._bias_learnt[MT] < math.radians(1.0)
     fixed = run_filter(seed, markers=True, cfg=FusionConfig(marker_bias_from_data=False),
                        biased=False)[1]
