@@ -108,10 +108,17 @@ SOURCE_BIAS: dict[str, tuple[tuple[int, int] | None, int | None]] = {
     "marker_locator": ((MX, MY), MT),
     "relocalization": (None, None),
 }
+
+
+def _source_bias_states(source: str) -> tuple[int, ...]:
+    """A source's bias states: its position pair, then its yaw state (those it has)."""
+    pos_b, yaw_b = SOURCE_BIAS[source]
+    return (*(pos_b or ()), *(() if yaw_b is None else (yaw_b,)))
+
+
 #: every source's bias states (the rows `_couple_bias` carries into a state taken from a fix)
 SOURCE_BIAS_STATES: tuple[int, ...] = tuple(
-    i for pos_b, yaw_b in SOURCE_BIAS.values()
-    for i in (*(pos_b or ()), *(() if yaw_b is None else (yaw_b,))))
+    i for source in SOURCE_BIAS for i in _source_bias_states(source))
 
 #: the bias states whose sigma `marker_bias_from_data` learns (`_learn_bias`)
 LEARNT_BIAS_SOURCE = "marker_locator"
@@ -319,9 +326,8 @@ class FusionFilter:
     def __init__(self, config: FusionConfig | None = None) -> None:
         self.config = config or FusionConfig()
         # `_learn_bias`: per learnt bias state, its sigma so far and its residuals' offset
-        pos_b, yaw_b = SOURCE_BIAS[LEARNT_BIAS_SOURCE]
-        self._bias_learnt: dict[int, float] = {i: 0.0 for i in (*(pos_b or ()), yaw_b)
-                                               if i is not None}
+        self._bias_learnt: dict[int, float] = {
+            i: 0.0 for i in _source_bias_states(LEARNT_BIAS_SOURCE)}
         self._offsets: dict[int, PersistentOffset] = {}
         self.ekf = _Ekf(dim_x=DIM, dim_z=2)
         self.ekf.x = np.zeros(DIM)
@@ -1202,8 +1208,7 @@ class FusionFilter:
                 P[i, :] = P[:, i] = 0.0
                 P[i, i] = self._bias_sigma(i) ** 2
                 self.ekf.x, self.ekf.P = x, P
-            pos_b, yaw_b = SOURCE_BIAS[src]  # shown against the wrong hypothesis too
-            for i in (*(pos_b or ()), *(() if yaw_b is None else (yaw_b,))):
+            for i in _source_bias_states(src):  # shown against the wrong hypothesis too
                 self._offsets.pop(i, None)
             self._rejected.pop(src, None)
         self._overturned |= old
@@ -1233,11 +1238,7 @@ class FusionFilter:
         self.ekf.x, self.ekf.P = x, 0.5 * (P + P.T)
 
     def _bias_indices(self, source: str) -> list[int]:
-        pos_b, yaw_b = SOURCE_BIAS[source]
-        out = list(pos_b) if pos_b is not None else []
-        if yaw_b is not None:
-            out.append(yaw_b)
-        return [i for i in out if self._bias_sigma(i) > 0.0]
+        return [i for i in _source_bias_states(source) if self._bias_sigma(i) > 0.0]
 
     def _bias_rows(self, source: str, lever: FloatArray, yaw_states: tuple[int, ...]
                    ) -> FloatArray:
