@@ -173,6 +173,11 @@ plane_matcher:
     # Tracking: this many updates in a row without an acceptable match make the matcher
     # lost (global relocalization). Default: 6.
     lost_after_updates: 6
+    # Lost because the matches stopped fitting (not ended by the outside sources): the
+    # lock's last estimate, carried by VIO with the drift model, chooses among the
+    # candidates as an outside prior does, until its position sigma exceeds
+    # max_prior_sigma_m. Default: true.
+    lost_memory: true
     # Mahalanobis gate (chi-square, 3 dof) of a match against the propagated prior (-).
     # Default: 16.3 (99.9 %). [ADVANCED]
     gate_chi2: 16.3

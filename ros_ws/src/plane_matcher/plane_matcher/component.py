@@ -301,6 +301,10 @@ PARAMS: tuple[ParamSpec, ...] = (
        "win in a row to replace the state", 1, 100),
     _p("lost_after_updates", 6, "when tracking: updates in a row without an acceptable match "
        "before a global relocalization", 1, 1000),
+    _p("lost_memory", True, "when lost because the matches stopped fitting (not ended by "
+       "the outside sources): the lock's last estimate, carried by VIO with the drift model, "
+       "chooses among the candidates as an outside prior does, until its position sigma "
+       "exceeds max_prior_sigma_m"),
     _p("gate_chi2", 16.3, "Mahalanobis gate (chi-square) of a match against the propagated "
        "prior", 1.0, 1000.0),
     _p("max_prior_sigma_m", 3.0, "a prior looser than this (m) is dropped for a global "
@@ -412,6 +416,7 @@ def configs_from_params(p: Mapping[str, Any]) -> Configs:
         confirm_updates=p["confirm_updates"],
         switch_updates=p["switch_updates"],
         lost_after_updates=p["lost_after_updates"],
+        lost_memory=p["lost_memory"],
         gate_chi2=p["gate_chi2"],
         max_prior_sigma_m=p["max_prior_sigma_m"],
         xy_rw_m_per_sqrt_m=p["drift_xy_m_per_sqrt_m"],
@@ -568,6 +573,8 @@ class PlaneMatcherComponent(Component):
             step = math.hypot(pose.x - self.pose.x, pose.y - self.pose.y)
             if step <= MAX_VIO_STEP_M:
                 self.path_m += step
+            else:  # a reset: positions before it are in another frame
+                self.tracker.forget_memory()
         self.pose = pose
         self._remember_vio(pose)
         return self._maybe_match()

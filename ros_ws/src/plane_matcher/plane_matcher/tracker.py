@@ -60,7 +60,17 @@ from .matcher import (
     rival,
 )
 from .model import WallModel
-from .priors import LockWatch, OutsidePrior, Term, choose, plausible, term_kind
+from .priors import (
+    HeadingTerm,
+    LockWatch,
+    OutsidePrior,
+    PointTerm,
+    Term,
+    choose,
+    plausible,
+    prior_d2,
+    term_kind,
+)
 from .segments import BoolArray, FloatArray, Sim2, anchored_offset
 
 LOST = "lost"
@@ -124,6 +134,11 @@ class TrackerConfig:
     rate: the per-axis drift rate measured from the accepted transforms, or ...)"""
     stale_drift_per_m: float = 0.02
     """... this one (the configured plane drift rate) when none is given."""
+    lost_memory: bool = True
+    """When a lock is lost because its matches stopped fitting (not ended by the outside
+    sources), its last accepted estimate, carried by VIO with the drift model's growth, is
+    a prior of the tracker's own while lost: it chooses among the candidates as an outside
+    prior does (`priors.choose`), until its position sigma exceeds `max_prior_sigma_m`."""
 
 
 @dataclass
@@ -212,6 +227,11 @@ class Tracker:
                                cfg.lock_drop_p)
         self.veto: tuple[_Estimate, set[str]] | None = None
         self.drops = 0  # locks the outside sources ended
+        # LOST after the matches stopped fitting: the lock's last accepted estimate with its
+        # published covariance, and whether that was within half the matcher's resolution
+        self.memory: _Estimate | None = None
+        self.memory_tight = False
+        self.est_published = np.eye(4)  # TRACKING: the published covariance of `est`
         # TRACKING: the drift along directions only old planes constrain (drift_rate.py)
         self.stale = StaleDirections()
         self.drift_rate_per_m = cfg.stale_drift_per_m
@@ -227,7 +247,13 @@ class Tracker:
         self.evidence.reset()
         self.watch.reset()
         self.veto = None
+        self.memory = None
         self.stale.reset()
+
+    def forget_memory(self) -> None:
+        """Drop the lost lock's memory (`lost_memory`): VIO reset or jumped, so the odom
+        positions it was carried by are in another frame."""
+        self.memory = None
 
     def prior(self, anchor: FloatArray, path_m: float, t_s: float) -> Prior | None:
         """The propagated state at `anchor`, or None when LOST."""
@@ -301,8 +327,11 @@ class Tracker:
                 t_s: float, prior: Prior | None, t0: float,
                 outside: OutsidePrior | None = None) -> Decision:
         if prior is None:
-            extra = np.stack([propagate(e, anchor, path_m, t_s, self.cfg).x
-                              for e in self.recent]) if self.recent else None
+            own, held = self._memory_prior(anchor, path_m, t_s)
+            starts = [propagate(e, anchor, path_m, t_s, self.cfg).x for e in self.recent]
+            if held is not None:
+                starts.append(held.x)
+            extra = np.stack(starts) if starts else None
             fav = None
             if outside is not None and outside.terms:
                 def fav(xs: FloatArray, o: OutsidePrior = outside) -> BoolArray:
@@ -312,7 +341,7 @@ class Tracker:
             self.last_result = res
             self.recent = [_Estimate(c.x.copy(), c.cov.copy(), anchor.copy(), path_m, t_s)
                            for c in res.candidates]
-            return self._update_lost(res, dets, anchor, path_m, t_s, t0, outside)
+            return self._update_lost(res, dets, anchor, path_m, t_s, t0, outside, own)
         cfg = self.cfg
         if (self.since_full + 1 < cfg.verify_every and self.full_support > 0.0
                 and _sigma_xy(prior.cov) <= cfg.fast_sigma_m):
@@ -331,6 +360,39 @@ class Tracker:
         return self._update_tracking(res, prior, dets, anchor, path_m, t_s,
                                      time.perf_counter() - t0)
 
+    def _memory_prior(self, anchor: FloatArray, path_m: float, t_s: float
+                      ) -> tuple[OutsidePrior | None, Prior | None]:
+        """The lost lock's own estimate (`lost_memory`) carried to `anchor`, as a prior of
+        two terms (the device's position there and the transform's yaw), and the carried
+        estimate itself. Its covariance is the lock's as published (stale directions
+        included), grown by the drift model, plus
+
+        * half the matcher's own resolution in each axis, (distinct_xy_m / 2)^2 and
+          (distinct_yaw_rad / 2)^2: the lock was lost because its matches stopped fitting,
+          so its last estimate may already be off by an amount its own covariance does not
+          show, and the memory must not choose between candidates the matcher itself does
+          not tell apart;
+        * the drift measured, (sqrt(2) rate D)^2 over the D metres walked since (VIO drift
+          is systematic: it grows with D, not sqrt(D)).
+
+        (None, None) without a memory or once its position sigma exceeds
+        `max_prior_sigma_m` (then it is forgotten)."""
+        m = self.memory
+        if m is None:
+            return None, None
+        held = propagate(m, anchor, path_m, t_s, self.cfg)
+        drift = math.sqrt(2.0) * self.drift_rate_per_m * max(0.0, path_m - m.path_m)
+        cov = held.cov.copy()
+        cov[0:2, 0:2] += np.eye(2) * (drift * drift + (0.5 * self.mcfg.distinct_xy_m) ** 2)
+        cov[2, 2] += (0.5 * self.mcfg.distinct_yaw_rad) ** 2
+        if _sigma_xy(cov) > self.cfg.max_prior_sigma_m:
+            self.memory = None
+            return None, None
+        held = Prior(held.x, cov)
+        own = (PointTerm(anchor.copy(), held.x[0:2].copy(), cov[0:2, 0:2].copy()),
+               HeadingTerm(float(held.x[2]), float(cov[2, 2])))
+        return OutsidePrior(own, ("lost lock",)), held
+
     def _accept(self, c: Candidate, res: MatchResult, dets: Detections, anchor: FloatArray,
                 path_m: float, t_s: float, dt: float) -> Decision:
         pub = (c.cov if c.cov_fix is None else c.cov_fix).copy()
@@ -342,6 +404,7 @@ class Tracker:
                                       c.fresh_position_information(dets.weight >= FRESH_WEIGHT))
             pub[:2, :2] = StaleDirections.floor(pub[:2, :2], stale)
         self.est = _Estimate(c.x.copy(), c.cov.copy(), anchor.copy(), path_m, t_s)
+        self.est_published = pub
         self.fails = 0
         self.challenger = None
         return self._decision("accepted", res, dets, dt, c, anchor, pub)
@@ -354,6 +417,7 @@ class Tracker:
         self.evidence.reset()
         self.watch.reset()
         self.est = self.challenger = None
+        self.memory = None
         self.fails = 0
         self.full_support = 0.0
         self.stale.reset()
@@ -381,7 +445,8 @@ class Tracker:
 
     def _update_lost(self, res: MatchResult, dets: Detections, anchor: FloatArray,
                      path_m: float, t_s: float, t0: float,
-                     outside: OutsidePrior | None = None) -> Decision:
+                     outside: OutsidePrior | None = None,
+                     own: OutsidePrior | None = None) -> Decision:
         """LOST: relocalization by a candidate that wins clearly over several updates.
 
         The refined candidates within `ambiguity_ratio` of the best quality form this
@@ -397,7 +462,13 @@ class Tracker:
 
         An outside prior decisive between the top candidates (`priors.choose`) first
         removes those it rules out, so they neither rival the best now nor continue their
-        tracks; the remaining candidates go through the same tests."""
+        tracks; the remaining candidates go through the same tests. Then the lost lock's
+        own estimate (`own`, `lost_memory`) does the same among those that are left: apart
+        from the outside sources, so that a memory the drift has carried off cannot cancel
+        their choice, and after them, so that it cannot overrule it. A best candidate that
+        agrees with that memory (within `gate_chi2`) needs no new planes (`LockEvidence`):
+        the memory already places it along the walls; it still needs `confirm_updates`
+        updates and no rival."""
         cfg = self.cfg
         dt = time.perf_counter() - t0
         cands = list(res.candidates)
@@ -411,6 +482,7 @@ class Tracker:
             self.evidence.reset()
             return self._decision("no_match", res, dets, dt)
         cands = self._outside_choice(cands, outside, anchor)
+        cands = self._outside_choice(cands, own, anchor)
         q_best = cands[0].quality
         group = [c for c in cands if c.quality >= cfg.ambiguity_ratio * q_best]
         new_planes = self.evidence.observe(group, dets, anchor, self.mcfg)[0]
@@ -430,11 +502,13 @@ class Tracker:
         if not self._usable(best) or best.null_dims > 0:
             return self._decision("no_match", res, dets, dt)
         hist_best = tracks[0][1]
+        remembered = self._remembered(own, best, cands, anchor)
         if rival(best, cands, cfg.ambiguity_ratio, self.mcfg) is not None:
             status = "ambiguous"
-        elif len(hist_best) < n or new_planes < cfg.confirm_new_planes or (
-                cfg.confirm_new_planes >= 2
-                and not self.evidence.crosses(0, self.mcfg.min_pair_angle_rad)):
+        elif len(hist_best) < n or (not remembered and (
+                new_planes < cfg.confirm_new_planes or (
+                    cfg.confirm_new_planes >= 2
+                    and not self.evidence.crosses(0, self.mcfg.min_pair_angle_rad)))):
             status = "confirming"
         else:
             total = sum(hist_best)
@@ -446,10 +520,28 @@ class Tracker:
         self.state = TRACKING
         self.tracks = []
         self.veto = None
+        self.memory = None
         self.watch.reset()
         self.full_support = best.support
         self.since_full = 0
         return self._accept(best, res, dets, anchor, path_m, t_s, dt)
+
+    def _remembered(self, own: OutsidePrior | None, best: Candidate,
+                    cands: list[Candidate], anchor: FloatArray) -> bool:
+        """The lost lock's own estimate places `best` along the walls: that lock was tight
+        when last accepted (published position sigma within half the matcher's resolution,
+        `distinct_xy_m` / 2: a lock already blurred by stale planes places nothing), the
+        memory agrees with `best` (d^2 <= `gate_chi2`) and is decisive
+        (`prior_decisive_ratio`) against every other distinct candidate left, so no new
+        crossing planes need to confirm it."""
+        if own is None or not self.memory_tight:
+            return False
+        d_best = prior_d2(own, best, anchor)
+        if not d_best <= self.cfg.gate_chi2:
+            return False
+        margin = 2.0 * math.log(self.cfg.prior_decisive_ratio)
+        return all(prior_d2(own, c, anchor) - d_best >= margin for c in cands
+                   if c is not best and distinct(c.x, best.x, self.mcfg))
 
     def _without_veto(self, cands: list[Candidate], anchor: FloatArray, path_m: float,
                       t_s: float) -> list[Candidate]:
@@ -470,7 +562,7 @@ class Tracker:
         if not choice.ruled_out:
             return cands
         gone = {id(c) for c in choice.ruled_out}
-        self._ruled_out = len(gone)
+        self._ruled_out += len(gone)
         return [c for c in cands if id(c) not in gone]
 
     def _update_tracking(self, res: MatchResult, prior: Prior, dets: Detections,
@@ -506,6 +598,10 @@ class Tracker:
                 self.watch.reset()
                 return self._accept(top_other, res, dets, anchor, path_m, t_s, dt)
         if self.fails >= cfg.lost_after_updates:
+            held, pub = self.est, self.est_published
             self._lose()
+            if cfg.lost_memory and held is not None:
+                self.memory = dataclasses.replace(held, cov=pub.copy())
+                self.memory_tight = _sigma_xy(pub) <= 0.5 * self.mcfg.distinct_xy_m
             return self._decision("lost", res, dets, dt)
         return self._decision("contested" if consistent else "rejected", res, dets, dt)

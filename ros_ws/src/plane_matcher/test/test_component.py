@@ -270,3 +270,17 @@ def test_the_along_corridor_sigma_grows_with_the_distance_since_a_fresh_cross_wa
         assert np.all(np.abs(r[:, 1]) < 3.0 * r[:, 3])  # and it covers the along error
     else:
         assert growth < 0.5 * rate and abs(end[1]) > 2.0 * end[3]  # the old: overconfident
+
+
+def test_a_vio_reset_forgets_the_lost_locks_memory() -> None:
+    """A VIO step longer than a walk can make is a reset: the lost lock's memory, carried
+    in the old odom frame, is dropped; ordinary steps keep it."""
+    from plane_matcher.tracker import _Estimate
+
+    comp = PlaneMatcherComponent()
+    comp.handle("/vio/odom", T0, _odom(T0, 0.0, 0.0, 0.0))
+    comp.tracker.memory = _Estimate(np.zeros(4), np.eye(4) * 0.01, np.zeros(2), 0.0, 0.0)
+    comp.handle("/vio/odom", T0 + 10**8, _odom(T0 + 10**8, 0.1, 0.0, 0.0))
+    assert comp.tracker.memory is not None
+    comp.handle("/vio/odom", T0 + 2 * 10**8, _odom(T0 + 2 * 10**8, 20.0, 0.0, 0.0))
+    assert comp.tracker.memory is None

@@ -86,19 +86,85 @@ def test_a_jump_is_not_accepted_at_once_then_relocalized() -> None:
     assert late and max(late) < 0.15
 
 
-def test_no_fix_in_a_building_of_identical_rooms() -> None:
+def _rooms_walk() -> tuple[syn.Walk, WallModel]:
+    """A corridor past 16 identical rooms (5 m apart), walked along, its ends out of view:
+    every position one room over fits the planes as well."""
     walls = []
     for i in range(16):
         walls += syn.room(5.0 * i, 0.0, 5.0, 4.0, 2, 2.0, 1.0)
     walls += [(0.0, 6.5, 80.0, 6.5)]
     walls = np.asarray(walls)
-    route = np.array([[20.0, 5.25], [60.0, 5.25]])  # along the corridor, ends out of view
+    route = np.array([[20.0, 5.25], [60.0, 5.25]])
     walk = syn.Walk(walls, route, np.random.default_rng(3), Sim2(1.0, 1.0, 3.0, 4.0),
                     radius_m=5.0)
+    return walk, WallModel(walls)
+
+
+def test_no_fix_in_a_building_of_identical_rooms() -> None:
+    walk, model = _rooms_walk()
     tr = Tracker(MatchConfig(), TrackerConfig(), np.random.default_rng(3))
-    res = _run(walk, WallModel(walls), tr)
+    res = _run(walk, model, tr)
     assert not any(d.accepted for _, d, _ in res)
     assert sum(d.status == "ambiguous" for _, d, _ in res) > len(res) // 2
+
+
+def _remembering(walk: syn.Walk, shift=(0.0, 0.0), sigma_m: float = 0.1,
+                 walked_m: float = 0.0, cfg: TrackerConfig | None = None) -> Tracker:
+    """A tracker LOST at the walk's start with a lost lock's memory (`Tracker.memory`): the
+    true transform there with its position moved by `shift`, sigma `sigma_m`, last
+    accepted `walked_m` metres of walking before."""
+    tr = Tracker(MatchConfig(), cfg or TrackerConfig(), np.random.default_rng(3))
+    a = walk.odom[0, :2].copy()
+    x = walk.map_from_odom[0].to_anchored(a)
+    x[0:2] += np.asarray(shift)
+    tr.memory = _Estimate(x, np.diag([sigma_m**2, sigma_m**2, 1e-4, 1e-12]), a, -walked_m,
+                          walk.t_s[0])
+    tr.memory_tight = sigma_m <= 0.5 * MatchConfig().distinct_xy_m
+    return tr
+
+
+def test_a_lost_lock_remembers_its_room_among_identical_rooms() -> None:
+    """Lost (its matches stopped fitting) in the corridor of identical rooms, the tracker's
+    own last estimate, carried by VIO, chooses the room: it locks within a few updates,
+    on the remembered room. That memory is what decides: one room over, it locks one room
+    over; carried so far that its sigma exceeds `max_prior_sigma_m`, it is forgotten and
+    the tracker refuses as without it."""
+    walk, model = _rooms_walk()
+    tr = _remembering(walk)
+    res = _run(walk, model, tr)
+    first = next(i for i, (_, d, _) in enumerate(res) if d.accepted)
+    assert first <= 6 and tr.state == TRACKING and tr.memory is None
+    errs = [e for _, _, e in res if e is not None]
+    assert max(errs) < 0.15 and len(errs) > 0.8 * (len(res) - first)
+    res = _run(walk, model, _remembering(walk, shift=(5.0, 0.0)),
+               truth_map=Sim2(1.0, 0.0, 5.0, 0.0))
+    errs = [e for _, _, e in res if e is not None]
+    assert errs and max(errs) < 0.15  # one room over, as remembered
+    tr = _remembering(walk, walked_m=2000.0)  # sqrt(2) 0.02 x 2000 m: far beyond 3 m
+    res = _run(_first_updates(walk, 20), model, tr)
+    assert tr.memory is None and not any(d.accepted for _, d, _ in res)
+
+
+@pytest.mark.parametrize("remember", [True, False])
+def test_a_lock_whose_matches_stop_fitting_is_remembered_when_lost(remember: bool) -> None:
+    """A lock 3 m off (across the corridor) is rejected by every match until it is lost;
+    its last estimate, with the published covariance, becomes the memory (`lost_memory`)."""
+    walk, model = _rooms_walk()
+    tr = Tracker(MatchConfig(), TrackerConfig(lost_memory=remember), np.random.default_rng(3))
+    a = walk.odom[0, :2].copy()
+    x = walk.map_from_odom[0].to_anchored(a)
+    x[1] += 3.0
+    tr.state = TRACKING
+    tr.est = _Estimate(x, np.diag([0.01, 0.01, 1e-4, 1e-12]), a, 0.0, walk.t_s[0])
+    tr.est_published = np.diag([0.04, 0.04, 1e-4, 1e-12])
+    res = _run(_first_updates(walk, 8), model, tr)
+    lost = next(i for i, (_, d, _) in enumerate(res) if d.status == "lost")
+    assert lost == TrackerConfig().lost_after_updates - 1
+    if remember:
+        assert tr.memory is not None and tr.memory_tight
+        assert tr.memory.cov[0, 0] == pytest.approx(0.04)
+    else:
+        assert tr.memory is None
 
 
 def test_prior_propagation_moves_the_anchor_and_grows_the_covariance() -> None:
