@@ -13,6 +13,9 @@
   <exec_depend>nav_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-scipy</exec_depend>
+  <!-- filterpy: from PyPI into the venv the set-up makes (no rosdep key checked here) -->
 
   <test_depend>python3-pytest</test_depend>
 
