@@ -228,9 +228,8 @@ class Tracker:
         self.veto: tuple[_Estimate, set[str]] | None = None
         self.drops = 0  # locks the outside sources ended
         # LOST after the matches stopped fitting: the lock's last accepted estimate with its
-        # published covariance, and whether that was within half the matcher's resolution
+        # published covariance
         self.memory: _Estimate | None = None
-        self.memory_tight = False
         self.est_published = np.eye(4)  # TRACKING: the published covariance of `est`
         # TRACKING: the drift along directions only old planes constrain (drift_rate.py)
         self.stale = StaleDirections()
@@ -249,6 +248,13 @@ class Tracker:
         self.veto = None
         self.memory = None
         self.stale.reset()
+
+    @property
+    def memory_tight(self) -> bool:
+        """The lost lock was tight when last accepted: its published position sigma within
+        half the matcher's resolution (`distinct_xy_m` / 2)."""
+        return (self.memory is not None
+                and _sigma_xy(self.memory.cov) <= 0.5 * self.mcfg.distinct_xy_m)
 
     def forget_memory(self) -> None:
         """Drop the lost lock's memory (`lost_memory`): VIO reset or jumped, so the odom
@@ -466,9 +472,8 @@ class Tracker:
         own estimate (`own`, `lost_memory`) does the same among those that are left: apart
         from the outside sources, so that a memory the drift has carried off cannot cancel
         their choice, and after them, so that it cannot overrule it. A best candidate that
-        agrees with that memory (within `gate_chi2`) needs no new planes (`LockEvidence`):
-        the memory already places it along the walls; it still needs `confirm_updates`
-        updates and no rival."""
+        memory places decisively (`_remembered`) needs no new planes (`LockEvidence`): it
+        still needs `confirm_updates` updates and no rival."""
         cfg = self.cfg
         dt = time.perf_counter() - t0
         cands = list(res.candidates)
@@ -602,6 +607,5 @@ class Tracker:
             self._lose()
             if cfg.lost_memory and held is not None:
                 self.memory = dataclasses.replace(held, cov=pub.copy())
-                self.memory_tight = _sigma_xy(pub) <= 0.5 * self.mcfg.distinct_xy_m
             return self._decision("lost", res, dets, dt)
         return self._decision("contested" if consistent else "rejected", res, dets, dt)

@@ -119,7 +119,6 @@ def _remembering(walk: syn.Walk, shift=(0.0, 0.0), sigma_m: float = 0.1,
     x[0:2] += np.asarray(shift)
     tr.memory = _Estimate(x, np.diag([sigma_m**2, sigma_m**2, 1e-4, 1e-12]), a, -walked_m,
                           walk.t_s[0])
-    tr.memory_tight = sigma_m <= 0.5 * MatchConfig().distinct_xy_m
     return tr
 
 
